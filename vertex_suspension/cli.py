@@ -1,0 +1,78 @@
+"""``vertex-suspension`` command line: thin argparse shells over typed functions.
+
+Each subcommand is a ``cmd_*(...) -> int`` function the tests call directly.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from .params import ConfigError, load_config
+
+
+def cmd_landmarks(config: str | None = None, corner: str = "fr", as_json: bool = False) -> int:
+    """Print each model-side landmark beside the published value."""
+    from . import landmarks
+
+    cp = load_config(config).corner(corner)
+    values = landmarks.compute(cp)
+    print(json.dumps(values, indent=2) if as_json else landmarks.render(values))
+    return 0
+
+
+def cmd_calibrate(config: str | None = None, out: str | None = None) -> int:
+    """Re-fit the mount coordinates to the landmarks; write the configuration to ``out``."""
+    import yaml
+
+    from ._yamledit import update_values
+    from .calibration import FREE, calibrate
+    from .params import default_config_path
+
+    src = Path(config) if config else default_config_path()
+    raw = yaml.safe_load(src.read_text())
+    result = calibrate(raw)
+    values: dict[str, dict[str, object]] = {}
+    for sec, key, _ in FREE:
+        values.setdefault(sec, {})[key] = result.raw[sec][key]
+    for key in ("uncompressed_length", "min_length", "max_length"):
+        values["Prismatic_SEA"][key] = result.raw["Prismatic_SEA"][key]
+    text = update_values(src.read_text(), values)
+    if out:
+        Path(out).write_text(text)
+        print(f"wrote {out} (cost {result.cost:.3g})")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="vertex-suspension", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    lm = sub.add_parser("landmarks", help="model-side landmarks beside the published values")
+    lm.add_argument("--config", help="configuration YAML (default: bundled config/vertex.yaml)")
+    lm.add_argument("--corner", default="fr", choices=("fr", "fl", "rr", "rl"))
+    lm.add_argument("--json", action="store_true", help="one JSON object")
+    ca = sub.add_parser("calibrate", help="fit the unpublished mount coordinates to the landmarks")
+    ca.add_argument("--config")
+    ca.add_argument("--out", help="write the fitted configuration here (default: stdout)")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "landmarks":
+            return cmd_landmarks(args.config, args.corner, args.json)
+        if args.command == "calibrate":
+            return cmd_calibrate(args.config, args.out)
+    except ConfigError as exc:
+        print(f"vertex-suspension: configuration error: {exc}", file=sys.stderr)
+        return 2
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
