@@ -1,16 +1,25 @@
 """``vertex-suspension`` command line: thin argparse shells over typed functions.
 
-Each subcommand is a ``cmd_*(...) -> int`` function the tests call directly.
+Each subcommand lives in the module that implements it, as a typed ``cmd_*(...) -> int``
+function that the tests call directly, plus ``add_parser(subparsers)`` that registers its
+arguments and sets ``handler`` to a function of the parsed namespace. This module only lists
+those modules; adding a command never touches another command's code.
 """
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
 from typing import Sequence
 
 from .params import ConfigError, load_config
+
+#: optional command modules, registered when present
+OPTIONAL_COMMAND_MODULES = ["vertex_suspension.design", "vertex_suspension.tune",
+                            "vertex_suspension.scenarios", "vertex_suspension.replay",
+                            "vertex_suspension.diagnosis.cli"]
 
 
 def cmd_landmarks(config: str | None = None, corner: str = "fr", as_json: bool = False) -> int:
@@ -48,30 +57,41 @@ def cmd_calibrate(config: str | None = None, out: str | None = None) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="vertex-suspension", description=__doc__)
-    sub = ap.add_subparsers(dest="command", required=True)
+def add_parser(sub: argparse._SubParsersAction) -> None:
     lm = sub.add_parser("landmarks", help="model-side landmarks beside the published values")
     lm.add_argument("--config", help="configuration YAML (default: bundled config/vertex.yaml)")
     lm.add_argument("--corner", default="fr", choices=("fr", "fl", "rr", "rl"))
     lm.add_argument("--json", action="store_true", help="one JSON object")
+    lm.set_defaults(handler=lambda a: cmd_landmarks(a.config, a.corner, a.json))
     ca = sub.add_parser("calibrate", help="fit the unpublished mount coordinates to the landmarks")
     ca.add_argument("--config")
     ca.add_argument("--out", help="write the fitted configuration here (default: stdout)")
+    ca.set_defaults(handler=lambda a: cmd_calibrate(a.config, a.out))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="vertex-suspension",
+                                 description="VERTEX suspension model, estimator and diagnosis tools")
+    sub = ap.add_subparsers(dest="command", required=True)
+    add_parser(sub)
+    for name in OPTIONAL_COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name and name.startswith(exc.name):
+                continue          # that command is not part of this build
+            raise
+        mod.add_parser(sub)
     return ap
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.command == "landmarks":
-            return cmd_landmarks(args.config, args.corner, args.json)
-        if args.command == "calibrate":
-            return cmd_calibrate(args.config, args.out)
+        return int(args.handler(args))
     except ConfigError as exc:
         print(f"vertex-suspension: configuration error: {exc}", file=sys.stderr)
         return 2
-    return 1
 
 
 if __name__ == "__main__":
