@@ -1,0 +1,37 @@
+"""Design and tuning tools (issue 6).
+
+* ``design_grid_s``: the full chapter 2.3.5 grid (576 lever placements x 225 single-rate and
+  81,000 dual-rate springs, 60 angles over the travel) for one weight, 2600 lbf, eq. 2.6 wheel
+  moment; median of 3 runs [s]. Target: <= 60 s.
+* ``tune_s``: the chapter 4.1.4 optimiser with all four green-list settings free (continuous
+  rates); median of 3 runs [s]. Target: <= 30 s.
+"""
+from __future__ import annotations
+
+import statistics
+import time
+
+from vertex_suspension import design, tune
+from vertex_suspension.params import load_config
+
+
+def _median_s(fn, repeats: int = 3) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def design_grid_s() -> float:
+    p = load_config().corner("fr")
+    return _median_s(lambda: design.search(p, design.DesignSpace(), [2600.0], "conservative"))
+
+
+def tune_s() -> float:
+    p = load_config().corner("fr")
+    return _median_s(lambda: tune.optimise(p, ["preload", "crossover", "k_upper", "k_lower"]))
+
+
+BENCHMARKS = {"design_grid_s": design_grid_s, "tune_s": tune_s}
