@@ -12,9 +12,9 @@
 Rover:
   name: VERTEX
   sprung_mass: 1400.0            # lbs, whole rover (L9)
-  sprung_mass_xy: [-40.0, 12.0]  # in, sprung CG from the FR pivot (vehicle-level tip-over margin)
+  sprung_mass_xy: [-40.0, 14.0]  # in, sprung CG from the FR pivot [along the FR swingarm, up]: chassis centre
   unsprung_mass: 250.0           # lbs per wheel (L9)
-  chassis_size: [88.0, 118.0]    # in, [wheel track, wheelbase] between swingarm pivots' wheels
+  chassis_size: [76.0, 80.0]     # in, [width, length] between the swingarm pivots
   swingarm_length: 34.5          # in, pivot to steering bolt point (L10)
   swingarm_dia: 3.0              # in
   swingarm_ID: 2.5               # in

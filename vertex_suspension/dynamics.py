@@ -232,3 +232,37 @@ def simulate(model: CornerModel, inputs: Inputs, theta0: float | Array, theta_do
         if not np.all(np.isfinite(th)):
             raise FloatingPointError(f"simulation diverged at t = {t:.3f} s")
     return Trajectory(t_arr, out_th, out_om, out_d, out_dd, out_tau)
+
+
+#: elements on the series-elastic side of the actuator (their moment passes through it)
+SEA_SIDE = ("see_spring", "load_cell", "see_damping")
+
+
+def member_outputs(model: CornerModel, k: Snapshot, theta_ddot: Array | None = None) -> dict[str, Array]:
+    """Member forces and loads at an instant, SI, tension positive for SEE and actuator.
+
+    ``see_force``: SEE or load-cell axial force (spring part); ``actuator_force``: from the
+    massless lever's balance, -Q_SEA / (d d/d theta); ``go_force`` (compression positive);
+    ``wheel_load``: ground normal force on the wheel, including the vertical inertia of the
+    sprung quarter and swingarm when ``theta_ddot`` is given (static share otherwise).
+    """
+    p = model.params
+    forces = model.element_forces(k)
+    q_sea = np.zeros(np.broadcast(k.theta, k.d).shape)
+    for e in model.elements:
+        if e.name in SEA_SIDE:
+            q_sea = q_sea + e.generalized_force(k)
+    r = p.rover
+    acc = np.zeros_like(q_sea) if theta_ddot is None else np.asarray(theta_ddot, float)
+    h_dd = -k.wheel_x * acc + k.wheel_y * k.theta_dot**2
+    com_dd = h_dd + k.com_x * acc - k.com_y * k.theta_dot**2
+    wheel = (model._m_s * (r.g + h_dd) + r.swingarm_mass * (r.g + com_dd) + r.unsprung_mass * r.g)
+    return {
+        "see_force": -forces.get("member_force", np.zeros_like(q_sea)),
+        "actuator_force": -q_sea / k.act_dtheta,
+        "go_force": forces.get("go_force", np.zeros_like(q_sea)),
+        "wheel_load": wheel,
+        "phi": k.phi,
+        "phi_dot": k.phi_dot,
+        "regime": model.regime(k),
+    }

@@ -1,0 +1,69 @@
+"""The hardened UKF: analytic Kalman filter oracle, gating, covariance hygiene, recovery."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+from scipy.stats import chi2
+
+from vertex_suspension.estimation.ukf import UnscentedFilter
+
+
+def _linear_corner(dt=0.01, k=4.0e5, m=80.0, c=900.0):
+    """A linear spring-mass corner (rotational): theta'' = -(k theta + c theta') / m + w."""
+    a = np.array([[0.0, 1.0], [-k / m, -c / m]])
+    return expm(a * dt)
+
+
+def test_matches_the_analytic_kalman_filter_on_a_linear_corner(rng):
+    F = _linear_corner()
+    H = np.array([[1.0, 0.0]])
+    Q = np.diag([1e-9, 4e-6])
+    R = np.array([[(2 * np.pi / 8192) ** 2 / 12]])
+    x0, P0 = np.array([0.01, 0.0]), np.diag([1e-4, 1e-3])
+    ukf = UnscentedFilter(2, lambda s, dt: s @ F.T, x0, P0, Q)
+    x, P = x0.copy(), P0.copy()
+    truth = np.array([0.02, 0.3])
+    for _ in range(300):
+        truth = F @ truth + rng.multivariate_normal([0, 0], Q)
+        z = H @ truth + rng.normal(0, np.sqrt(R[0, 0]), 1)
+        # analytic KF
+        x, P = F @ x, F @ P @ F.T + Q
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        x, P = x + K @ (z - H @ x), (np.eye(2) - K @ H) @ P
+        # UKF
+        ukf.predict(0.01)
+        ukf.update_with(z, R, lambda s: s @ H.T, gate=False)
+        np.testing.assert_allclose(ukf.x, x, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(ukf.P, P, rtol=1e-8, atol=1e-15)
+
+
+def test_gate_rejects_and_counts_an_outlier():
+    ukf = UnscentedFilter(1, lambda s, dt: s, np.array([0.0]), np.eye(1) * 1e-4, np.eye(1) * 1e-8, gate=0.999)
+    ukf.predict(0.01)
+    res = ukf.update_with(np.array([1.0]), np.eye(1) * 1e-4, lambda s: s)   # 70 sigma away
+    assert not res.accepted and res.nis > chi2.ppf(0.999, 1)
+    assert ukf.counts["rejected:innovation gate"] == 1
+    assert ukf.x[0] == 0.0
+    ok = ukf.update_with(np.array([0.005]), np.eye(1) * 1e-4, lambda s: s)
+    assert ok.accepted
+
+
+def test_nan_from_the_process_model_reinitialises_instead_of_propagating():
+    ukf = UnscentedFilter(2, lambda s, dt: s * np.nan, np.array([1.0, 2.0]), np.eye(2), np.eye(2) * 1e-6)
+    assert not ukf.predict(0.01)
+    assert np.all(np.isfinite(ukf.x)) and np.allclose(ukf.x, [1.0, 2.0])
+    assert any(k.startswith("reinit") for k in ukf.counts)
+    res = ukf.update_with(np.array([np.nan]), np.eye(1), lambda s: s[:, :1])
+    assert not res.accepted and ukf.counts["rejected:non-finite measurement"] == 1
+
+
+def test_covariance_stays_symmetric_positive_definite(rng):
+    F = _linear_corner()
+    ukf = UnscentedFilter(2, lambda s, dt: s @ F.T, np.zeros(2), np.diag([1e-2, 1.0]), np.diag([1e-12, 1e-9]))
+    for i in range(500):
+        ukf.predict(0.01)
+        ukf.update_with(rng.normal(0, 1e-6, 1), np.eye(1) * 1e-14, lambda s: s[:, :1], gate=False)
+        assert np.allclose(ukf.P, ukf.P.T, atol=0)
+        np.linalg.cholesky(ukf.P)

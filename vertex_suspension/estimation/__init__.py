@@ -1,0 +1,1 @@
+"""Estimation core: glitch filter, unscented Kalman filter, margins. No ROS imports."""

@@ -1,0 +1,359 @@
+"""One corner's unscented Kalman filter on the Lagrangian model.
+
+State ``x = [theta, theta_dot, tau, b]``:
+
+* theta, theta_dot - swingarm angle and rate;
+* tau - unknown external wheel torque about the pivot [N m], a first-order Gauss-Markov
+  process (stationary sigma ``tau_sigma``, correlation time ``tau_corr``) so that obstacle
+  impulses are tracked, not rejected;
+* b - the drive's actuator-length offset [m]: the drive derives d from motor counts, so its
+  report carries an offset that is new at every power cycle (chapter 3.3.3: nothing on the
+  rover measures d, phi or the SEE length pin to pin). It is a slow random walk, observable in
+  quiet periods where the strap holds the SEE (then theta follows d rigidly), and through the
+  load cell where one is fitted.
+
+Input: the reported actuator length, compensated for the drive's lag
+(``d_in(t) = d_rep + v (t - t_rep + lag)``); the model sees ``d = d_in - b``.
+Process: the corner's equation of motion (any :class:`CornerModel`, so an identified
+configuration runs as is), integrated by RK4 with steps of at most ``max_substep``.
+Measurements: the 13-bit encoder (quantisation variance LSB^2/12 plus noise), the encoder's
+velocity channel, and the load cell on the SEE member where fitted. phi, the member forces,
+the wheel load and every margin follow from the state through the model; their one-sigma
+values come from the unscented transform of the state covariance.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .. import units as u
+from ..dynamics import CornerModel, member_outputs
+from .glitch import ENCODER_LSB
+from .ukf import UnscentedFilter
+
+Array = np.ndarray
+STATE = ("theta", "theta_dot", "tau", "actuator_offset")
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Noise model and tuning of one corner's filter (SI)."""
+
+    encoder_sigma: float = ENCODER_LSB / np.sqrt(12.0)     #: rad (quantisation)
+    encoder_extra_sigma: float = 0.0                      #: rad (electrical noise)
+    velocity_sigma: float = np.radians(0.3)               #: rad/s
+    use_velocity: bool = False                            #: fuse the encoder velocity channel (see README)
+    load_cell_sigma: float = 3.0 * u.LBF                  #: N
+    q_theta_dot: float = 1e-4                             #: (rad/s)^2 per s, model error
+    tau_sigma: float = 500.0                              #: N m, stationary
+    tau_corr: float = 0.2                                 #: s
+    offset_sigma0: float = 0.25 * u.IN                    #: m, prior on the power-cycle offset
+    offset_walk: float = 3e-5                             #: m / sqrt(s)
+    theta_sigma0: float = ENCODER_LSB                     #: rad, beyond quantisation, at start
+    theta_dot_sigma0: float = 0.05
+    actuator_lag: float = 0.05                            #: s, drive report lag compensated
+    max_substep: float = 0.005                            #: s, RK4 step inside a prediction
+    gate: float = 0.9999                                  #: chi-square probability of the gate
+    recover_after: int = 4                                #: consecutive gated encoder samples ...
+    recover_inflation: float = 25.0                       #: ... then P is inflated by this and the sample used
+    max_predict: float = 1.0                              #: s; a longer gap re-initialises
+    maneuver_nis: float = 0.999                           #: encoder NIS quantile that flags an impulse ...
+    maneuver_boost: float = 4.0                           #: ... then Q on tau is multiplied by this ...
+    maneuver_steps: int = 10                              #: ... for this many predictions (b frozen)
+
+    def process_noise(self, dt: float, boost: float = 1.0) -> Array:
+        a = np.exp(-dt / self.tau_corr)
+        return np.diag([1e-12, self.q_theta_dot * dt, boost * self.tau_sigma**2 * (1.0 - a * a),
+                        self.offset_walk**2 * dt])
+
+
+@dataclass
+class CornerEstimate:
+    """Posterior of one corner at time t, each quantity with its one-sigma (SI)."""
+
+    t: float
+    values: dict[str, float]
+    sigmas: dict[str, float]
+    regime: int
+    valid: bool
+    reason: str = ""
+    x: np.ndarray | None = None         #: filter state [theta, theta_dot, tau, b]
+    P: np.ndarray | None = None         #: its covariance
+    nis: float = float("nan")           #: NIS of the last encoder update
+
+
+OUTPUTS = ("theta", "theta_dot", "phi", "phi_dot", "see_force", "go_force", "actuator_force",
+           "wheel_load", "tau", "actuator_offset")
+
+
+class ActuatorInput:
+    """Recent drive reports; the lag-compensated model input d_in(t) = d_rep(t + lag).
+
+    Reports bracketing t + lag are interpolated; past the newest report the length is
+    extrapolated with the reported (or differenced) rate.
+    """
+
+    def __init__(self, lag: float, history: int = 16):
+        self.lag = lag
+        self._t: deque[float] = deque(maxlen=history)
+        self._d: deque[float] = deque(maxlen=history)
+        self._v: deque[float] = deque(maxlen=history)
+
+    def push(self, t: float, d: float, v: float | None) -> None:
+        if v is None or not np.isfinite(v):
+            v = 0.0 if not self._t else (d - self._d[-1]) / max(t - self._t[-1], 1e-6)
+        self._t.append(t)
+        self._d.append(d)
+        self._v.append(v)
+
+    @property
+    def ready(self) -> bool:
+        return bool(self._t)
+
+    @property
+    def latest_time(self) -> float:
+        return self._t[-1] if self._t else -np.inf
+
+    def at(self, t: float) -> tuple[float, float]:
+        tq = t + self.lag
+        ts = self._t
+        if tq >= ts[-1] or len(ts) == 1:
+            return self._d[-1] + self._v[-1] * (tq - ts[-1]), self._v[-1]
+        i = int(np.searchsorted(np.asarray(ts), tq, side="right"))
+        if i == 0:
+            return self._d[0] + self._v[0] * (tq - ts[0]), self._v[0]
+        t0, t1 = ts[i - 1], ts[i]
+        w = (tq - t0) / (t1 - t0)
+        return (1 - w) * self._d[i - 1] + w * self._d[i], (1 - w) * self._v[i - 1] + w * self._v[i]
+
+
+class CornerEstimator:
+    """Filter one corner from its encoder, actuator and (optional) load-cell samples."""
+
+    def __init__(self, model: CornerModel, settings: EstimatorSettings = EstimatorSettings(),
+                 process: Callable[..., Array] | None = None):
+        self.model = model
+        self.settings = settings
+        self.actuator = ActuatorInput(settings.actuator_lag)
+        self.t: float | None = None
+        if process is None:
+            try:
+                from .fastprocess import FastProcess, supports
+                process = FastProcess(self) if supports(model) else None
+            except ImportError:       # numba unavailable: the numpy path serves
+                process = None
+        self._process = process or self._numpy_process
+        s = settings
+        p0 = np.diag([s.theta_sigma0**2, s.theta_dot_sigma0**2, s.tau_sigma**2, s.offset_sigma0**2])
+        self.ufilter = UnscentedFilter(4, self._fx, np.zeros(4), p0, s.process_noise(0.01), gate=s.gate)
+        self.initialised = False
+        self._gated = 0
+        self._boost_left = 0
+        from scipy.stats import chi2
+        self._maneuver_threshold = {1: chi2.ppf(settings.maneuver_nis, 1), 2: chi2.ppf(settings.maneuver_nis, 2)}
+        self.last_nis: dict[str, float] = {}
+
+    # -- process model ------------------------------------------------------------------------
+    def _numpy_process(self, X: Array, t0: float, t1: float) -> Array:
+        s = self.settings
+        n = max(1, int(np.ceil((t1 - t0) / s.max_substep - 1e-9)))
+        h = (t1 - t0) / n
+        th, om, tau, b = X[:, 0].copy(), X[:, 1].copy(), X[:, 2], X[:, 3]
+        m = self.model
+
+        def acc(t: float, th: Array, om: Array) -> Array:
+            d_in, v = self.actuator.at(t)
+            return m.acceleration(t, th, om, d_in - b, v, tau)
+
+        # tau is held over the interval and decays at its end (discrete Gauss-Markov)
+        for j in range(n):
+            tj = t0 + j * h
+            k1t, k1o = om, acc(tj, th, om)
+            k2t, k2o = om + 0.5 * h * k1o, acc(tj + 0.5 * h, th + 0.5 * h * k1t, om + 0.5 * h * k1o)
+            k3t, k3o = om + 0.5 * h * k2o, acc(tj + 0.5 * h, th + 0.5 * h * k2t, om + 0.5 * h * k2o)
+            k4t, k4o = om + h * k3o, acc(tj + h, th + h * k3t, om + h * k3o)
+            th = th + h / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t)
+            om = om + h / 6.0 * (k1o + 2 * k2o + 2 * k3o + k4o)
+        tau = tau * np.exp(-(t1 - t0) / s.tau_corr)
+        return np.column_stack([th, om, tau, b])
+
+    def _fx(self, sigmas: Array, dt: float, t0: float = 0.0) -> Array:
+        return self._process(sigmas, t0, t0 + dt)
+
+    # -- measurement models -------------------------------------------------------------------
+    def _d(self, X: Array) -> tuple[Array, float]:
+        d_in, v = self.actuator.at(self.t if self.t is not None else 0.0)
+        return d_in - X[:, 3], v
+
+    def _see_force(self, X: Array) -> Array:
+        d, v = self._d(X)
+        k = self.model.snapshot(X[:, 0], X[:, 1], d, v)
+        return -self.model.element_forces(k)["member_force"]
+
+    # -- steps ----------------------------------------------------------------------------------
+    def add_actuator(self, t: float, d: float, v: float | None = None) -> None:
+        self.actuator.push(t, d, v)
+
+    def _advance(self, t: float) -> bool:
+        """Predict to time t. Returns False when not possible yet (no actuator data)."""
+        if not self.actuator.ready:
+            self.ufilter.counts["waiting for actuator"] += 1
+            return False
+        if not self.initialised:
+            return True
+        assert self.t is not None
+        dt = t - self.t
+        if dt < 0:
+            raise ValueError("time went backwards; reset the estimator first")
+        if dt > self.settings.max_predict:
+            self.ufilter.counts["reinit:gap"] += 1
+            self.initialised = False
+            return True
+        if dt > 0:
+            boost = self.settings.maneuver_boost if self._boost_left > 0 else 1.0
+            self._boost_left = max(self._boost_left - 1, 0)
+            ok = self.ufilter.predict(dt, Q=self.settings.process_noise(dt, boost), t0=self.t)
+            if not ok:
+                self.initialised = False
+        self.t = t
+        return True
+
+    def _initialise(self, t: float, theta: float, velocity: float | None) -> None:
+        """Start from the first accepted encoder sample (angle, and rate if it has one)."""
+        s = self.settings
+        has_v = s.use_velocity and velocity is not None and np.isfinite(velocity)
+        x0 = np.array([theta, velocity if has_v else 0.0, 0.0, 0.0])
+        p0 = np.diag([s.theta_sigma0**2 + s.encoder_sigma**2,
+                      s.velocity_sigma**2 if has_v else s.theta_dot_sigma0**2,
+                      s.tau_sigma**2, s.offset_sigma0**2])
+        self.ufilter.x0, self.ufilter.P0 = x0, p0
+        self.ufilter.reset(x0, p0)
+        self.t = t
+        self.initialised = True
+        self._gated = 0
+        self._boost_left = 0
+
+    def add_encoder(self, t: float, theta: float, velocity: float | None = None) -> bool:
+        """Update with an accepted (glitch-filtered) encoder sample; returns whether used."""
+        if not self._advance(t):
+            return False
+        if not self.initialised:
+            self._initialise(t, theta, velocity)
+            return True
+        s = self.settings
+        use_v = s.use_velocity and velocity is not None and np.isfinite(velocity)
+        r_th = s.encoder_sigma**2 + s.encoder_extra_sigma**2
+        if use_v:
+            z = np.array([theta, velocity])
+            R = np.diag([r_th, s.velocity_sigma**2])
+            hx = lambda X: X[:, :2]  # noqa: E731
+        else:
+            z, R = np.array([theta]), np.array([[r_th]])
+            hx = lambda X: X[:, :1]  # noqa: E731
+        # during a detected impulse the offset is not corrected from the encoder: the motion
+        # is the impulse's, and the SEE's kink makes the unscented correlations unreliable
+        frozen = (3,) if self._boost_left > 0 else ()
+        res = self.ufilter.update_with(z, R, hx, frozen=frozen)
+        if not res.accepted and res.reason == "innovation gate":
+            self._gated += 1
+            if self._gated >= s.recover_after:
+                # The encoder has disagreed for several samples in a row: the filter has lost
+                # the corner (an impulse larger than its torque model), not met an outlier.
+                self.ufilter.counts["gate recovery: covariance inflated"] += 1
+                self.ufilter.P = self.ufilter.P * s.recover_inflation
+                self.ufilter.sigmas_f = self.ufilter.points_fn.sigma_points(self.ufilter.x, self.ufilter.P)
+                res = self.ufilter.update_with(z, R, hx, gate=False, frozen=frozen)
+        if res.accepted:
+            self._gated = 0
+        if np.isfinite(res.nis) and res.nis > self._maneuver_threshold[z.size]:
+            # an impulse the torque model did not expect: open up tau and b for a few steps
+            # (adaptive process noise, "manoeuvre detection")
+            self._boost_left = s.maneuver_steps
+            self.ufilter.counts["impulse detected: process noise raised"] += 1
+        self.last_nis["encoder"] = res.nis
+        return res.accepted
+
+    def add_load_cell(self, t: float, force: float) -> bool:
+        if not self.model.params.load_cell:
+            self.ufilter.counts["rejected:no load cell on this corner"] += 1
+            return False
+        if not self._advance(t) or not self.initialised:
+            return False
+        s = self.settings
+        res = self.ufilter.update_with(np.array([force]), np.array([[s.load_cell_sigma**2]]),
+                                       lambda X: self._see_force(X)[:, None])
+        self.last_nis["load_cell"] = res.nis
+        return res.accepted
+
+    # -- outputs ----------------------------------------------------------------------------------
+    def _outputs(self, X: Array) -> Array:
+        d, v = self._d(X)
+        m = self.model
+        acc = m.acceleration(self.t, X[:, 0], X[:, 1], d, v, X[:, 2])
+        k = m.snapshot(X[:, 0], X[:, 1], d, v, self.t or 0.0, X[:, 2])
+        o = member_outputs(m, k, acc)
+        return np.column_stack([X[:, 0], X[:, 1], o["phi"], o["phi_dot"], o["see_force"], o["go_force"],
+                                o["actuator_force"], o["wheel_load"], X[:, 2], X[:, 3]])
+
+    def estimate(self) -> CornerEstimate | None:
+        """The posterior at the filter time, with the outputs and their one-sigma values."""
+        if not self.initialised or self.t is None:
+            return None
+        return self._estimate(self.t, self.ufilter.x, self.ufilter.P)
+
+    def predicted(self, t: float) -> tuple[Array, Array] | None:
+        """State mean and covariance predicted to time t >= the filter time, without
+        changing the filter (the glitch filter's lookahead makes the posterior 20 ms old)."""
+        if not self.initialised or self.t is None or t < self.t:
+            return None
+        if t == self.t:
+            return self.ufilter.x.copy(), self.ufilter.P.copy()
+        f = self.ufilter
+        sig = f.points_fn.sigma_points(f.x, f.P)
+        prop = self._process(sig, self.t, t)
+        if not np.all(np.isfinite(prop)):
+            return None
+        x = f.Wm @ prop
+        d = prop - x
+        P = (d.T * f.Wc) @ d + self.settings.process_noise(t - self.t)
+        return x, 0.5 * (P + P.T)
+
+    def nowcast(self, t: float) -> CornerEstimate | None:
+        pred = self.predicted(t)
+        if pred is None:
+            return None
+        return self._estimate(t, *pred)
+
+    def _estimate(self, t: float, x: Array, P: Array) -> CornerEstimate:
+        f = self.ufilter
+        saved = self.t
+        self.t = t                      # the outputs read the actuator input at t
+        try:
+            sig = f.points_fn.sigma_points(x, P)
+            out = self._outputs(sig)
+            mean = f.Wm @ out
+            dev = out - mean
+            cov = (dev.T * f.Wc) @ dev
+            d, v = self._d(x[None, :])
+            k = self.model.snapshot(x[:1], x[1:2], d, v)
+            regime = int(self.model.regime(k)[0])
+        finally:
+            self.t = saved
+        sig_out = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        return CornerEstimate(t, dict(zip(OUTPUTS, map(float, mean))), dict(zip(OUTPUTS, map(float, sig_out))),
+                              regime, True, "", x.copy(), P.copy(), self.last_nis.get("encoder", float("nan")))
+
+    def set_model(self, model: CornerModel) -> None:
+        """Use another model (same corner, e.g. a new load share) from the next step on."""
+        self.model = model
+        if hasattr(self._process, "pv"):
+            from .. import fast
+            self._process.pv = fast.pack(model.params)  # type: ignore[attr-defined]
+
+    def reset(self) -> None:
+        self.initialised = False
+        self.t = None
+        self.actuator = ActuatorInput(self.settings.actuator_lag)

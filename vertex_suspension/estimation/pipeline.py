@@ -1,0 +1,138 @@
+"""One corner's estimation pipeline: glitch filter, time-ordered measurement queue, UKF.
+
+This is the code path shared by the live node and the offline replay: each input message is
+handed to :meth:`CornerPipeline.push_encoder`, :meth:`push_actuator` or
+:meth:`push_load_cell`; the pipeline returns the estimates it can now produce. Every input
+is either used or counted as rejected with a reason (:attr:`counts`).
+
+Timing: the glitch filter needs two later encoder samples before it rules on one, so
+estimates are produced for sample k when sample k+2 arrives (20 ms at 100 Hz). Load-cell
+samples wait in a queue and are applied in time order with the released encoder samples, so
+the filter never steps backwards.
+"""
+from __future__ import annotations
+
+import heapq
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..dynamics import CornerModel
+from .corner import CornerEstimate, CornerEstimator, EstimatorSettings
+from .glitch import StreamingGlitchFilter
+
+
+@dataclass
+class PipelineSettings:
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    glitch_k: float = 6.0
+    glitch_lookahead: int = 2
+
+
+class CornerPipeline:
+    def __init__(self, model: CornerModel, settings: PipelineSettings | None = None):
+        self.model = model
+        self.settings = settings or PipelineSettings()
+        self.counts: Counter[str] = Counter()
+        self._new()
+
+    def _new(self) -> None:
+        s = self.settings
+        self.estimator = CornerEstimator(self.model, s.estimator)
+        self.glitch = StreamingGlitchFilter(lookahead=s.glitch_lookahead, k=s.glitch_k)
+        self._queue: list[tuple[float, int, float]] = []      # (t, seq, force)
+        self._seq = 0
+        self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
+
+    def set_model(self, model: CornerModel) -> None:
+        """Swap the corner model (e.g. a new load share) keeping the filter state."""
+        self.model = model
+        self.estimator.set_model(model)
+
+    def reset(self, reason: str = "reset") -> None:
+        self.counts[f"reset:{reason}"] += 1
+        self._new()
+
+    def _check(self, stream: str, t: float, *values: float | None) -> bool:
+        if not np.isfinite(t) or any(v is not None and not np.isfinite(v) for v in values):
+            self.counts[f"{stream}:rejected:non-finite"] += 1
+            return False
+        if t <= self._last[stream]:
+            self.counts[f"{stream}:rejected:out of order"] += 1
+            return False
+        self._last[stream] = t
+        return True
+
+    def push_actuator(self, t: float, d: float, v: float | None = None) -> None:
+        if self._check("actuator", t, d, v):
+            self.estimator.add_actuator(t, d, v)
+            self.counts["actuator:used"] += 1
+
+    def push_load_cell(self, t: float, force: float) -> None:
+        if not self.model.params.load_cell:
+            self.counts["load_cell:rejected:no load cell on this corner"] += 1
+            return
+        if self._check("load_cell", t, force):
+            heapq.heappush(self._queue, (t, self._seq, force))
+            self._seq += 1
+
+    def push_encoder(self, t: float, theta: float, velocity: float | None = None) -> list[CornerEstimate]:
+        if not self._check("encoder", t, theta, velocity):
+            return []
+        return self._process(self.glitch.push(t, theta, velocity))
+
+    def flush(self) -> list[CornerEstimate]:
+        out = self._process(self.glitch.flush())
+        while self._queue:
+            self._apply_load_cell(heapq.heappop(self._queue))
+        return out
+
+    def _apply_load_cell(self, item: tuple[float, int, float]) -> None:
+        t, _, f = item
+        if t < (self.estimator.t if self.estimator.t is not None else -np.inf):
+            self.counts["load_cell:rejected:older than the filter"] += 1
+            return
+        used = self.estimator.add_load_cell(t, f)
+        self.counts["load_cell:used" if used else "load_cell:rejected:gate or not ready"] += 1
+
+    def _process(self, released) -> list[CornerEstimate]:
+        out = []
+        for r in released:
+            while self._queue and self._queue[0][0] < r.t:
+                self._apply_load_cell(heapq.heappop(self._queue))
+            if r.glitch:
+                self.counts["encoder:rejected:glitch"] += 1
+                continue
+            if self.estimator.t is not None and r.t <= self.estimator.t:
+                self.counts["encoder:rejected:older than the filter"] += 1
+                continue
+            used = self.estimator.add_encoder(r.t, r.x, r.v)
+            self.counts["encoder:used" if used else "encoder:rejected:gate or not ready"] += 1
+            est = self.estimator.estimate()
+            if est is not None:
+                out.append(est)
+        return out
+
+
+def run_recording(model: CornerModel, rec, settings: PipelineSettings | None = None,
+                  use_velocity: bool = True):
+    """Feed a (synthetic) :class:`~vertex_suspension.synthetic.Recording` through the pipeline
+    in arrival order; return the estimates and the counts."""
+    pipe = CornerPipeline(model, settings)
+    events = [(t, 0, i) for i, t in enumerate(rec.actuator_t)]
+    if rec.load_cell_t is not None:
+        events += [(t, 1, i) for i, t in enumerate(rec.load_cell_t)]
+    events += [(t, 2, i) for i, t in enumerate(rec.encoder_t)]
+    events.sort()
+    out: list[CornerEstimate] = []
+    for t, kind, i in events:
+        if kind == 0:
+            pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
+        elif kind == 1:
+            pipe.push_load_cell(t, rec.load_cell_force[i])
+        else:
+            out.extend(pipe.push_encoder(t, rec.encoder_theta[i],
+                                         rec.encoder_velocity[i] if use_velocity else None))
+    out.extend(pipe.flush())
+    return out, pipe
