@@ -12,9 +12,9 @@
 Rover:
   name: VERTEX
   sprung_mass: 1400.0            # lbs, whole rover (L9)
-  sprung_mass_xy: [-40.0, 14.0]  # in, sprung CG from the FR pivot [along the FR swingarm, up]: chassis centre
+  sprung_mass_xy: [-26.58, 14.0] # in, sprung CG from the FR pivot [along the FR swingarm, up] (chassis centre)
   unsprung_mass: 250.0           # lbs per wheel (L9)
-  chassis_size: [76.0, 80.0]     # in, [width, length] between the swingarm pivots
+  chassis_size: [88.0, 118.0]    # in, [track, wheelbase] between wheel centres at caster_reference_angle
   swingarm_length: 34.5          # in, pivot to steering bolt point (L10)
   swingarm_dia: 3.0              # in
   swingarm_ID: 2.5               # in

@@ -1,9 +1,10 @@
 """Vehicle-level quantities: wheel contact points, load shares and the tip-over margin.
 
 Body frame (REP-103): x forward, y left, z up, origin at the chassis centre in the plane of
-the swingarm pivots. The pivots sit at (+-L/2, -+W/2) with ``Rover.chassis_size = [W, L]``
-(pivot to pivot). Each corner's swingarm points outwards along x (forward at the front
-corners, backward at the rear), so its wheel contact is at x = +-(L/2 + W_x(theta)),
+the swingarm pivots. ``Rover.chassis_size = [track, wheelbase]`` is measured between wheel
+centres at ``caster_reference_angle``, so a pivot sits at x = +-(wheelbase/2 - W_x(theta_ref)),
+y = -+track/2. Each corner's swingarm points outwards along x (forward at the front corners,
+backward at the rear), so its wheel contact is at x = +-(x_pivot + W_x(theta)),
 z = W_y(theta) - r_wheel. The sprung centre of mass is at ``sprung_mass_xy`` from the FR
 pivot (x along the FR swingarm, y up), on the centre line.
 
@@ -41,18 +42,24 @@ def roll_pitch_from_quaternion(x: float, y: float, z: float, w: float) -> tuple[
     return float(roll), float(pitch)
 
 
+def pivot_x(p: CornerParams) -> float:
+    """Distance of the front pivots ahead of the chassis centre [m]."""
+    g = Geometry.from_params(p)
+    wx_ref, _ = g.wheel_centre(np.array(p.rover.caster_reference_angle))
+    return 0.5 * p.rover.chassis_size[1] - float(wx_ref)
+
+
 def contact_point(p: CornerParams, corner: str, theta: float) -> np.ndarray:
     g = Geometry.from_params(p)
-    w, l = p.rover.chassis_size
+    track = p.rover.chassis_size[0]
     sx, sy = SIGN[corner]
     wx, wy = g.wheel_centre(np.array(theta))
-    return np.array([sx * (l / 2 + float(wx)), sy * w / 2, float(wy) - p.rover.wheel_radius])
+    return np.array([sx * (pivot_x(p) + float(wx)), sy * track / 2, float(wy) - p.rover.wheel_radius])
 
 
 def centre_of_mass(p: CornerParams) -> np.ndarray:
-    w, l = p.rover.chassis_size
     x, z = p.rover.sprung_mass_xy
-    return np.array([l / 2 + x, 0.0, z])
+    return np.array([pivot_x(p) + x, 0.0, z])
 
 
 @dataclass(frozen=True)
