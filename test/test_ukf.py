@@ -67,3 +67,14 @@ def test_covariance_stays_symmetric_positive_definite(rng):
         ukf.update_with(rng.normal(0, 1e-6, 1), np.eye(1) * 1e-14, lambda s: s[:, :1], gate=False)
         assert np.allclose(ukf.P, ukf.P.T, atol=0)
         np.linalg.cholesky(ukf.P)
+
+
+def test_fast_sigma_points_equal_filterpys(rng):
+    from filterpy.kalman import MerweScaledSigmaPoints
+
+    from vertex_suspension.estimation.ukf import sigma_points
+    a = rng.normal(size=(4, 4))
+    P = a @ a.T + 4 * np.eye(4)
+    x = rng.normal(size=4)
+    ref = MerweScaledSigmaPoints(4, alpha=1.0, beta=2.0, kappa=0.0)
+    np.testing.assert_allclose(sigma_points(4).sigma_points(x, P), ref.sigma_points(x, P), rtol=1e-12, atol=1e-12)

@@ -105,6 +105,13 @@ class CornerModel:
              + self._m_sw * ((cx - wx) ** 2 + cy**2) + self._i_sw)
         dm = (-2.0 * self._m_s * wx * wy + 2.0 * self._m_us * wy * wx
               + self._m_sw * (2.0 * (cx - wx) * (wy - cy) + 2.0 * cy * cx))
+        # Optional (additive): an extra element that moves mass (a geometry or payload
+        # effect) reports its change of M and dM/dtheta with ``mass_correction(theta)``.
+        for e in self.elements:
+            corr = getattr(e, "mass_correction", None)
+            if corr is not None:
+                dm_e, ddm_e = corr(theta)
+                m, dm = m + dm_e, dm + ddm_e
         return m, dm
 
     # -- forces and energy -----------------------------------------------------------------
@@ -183,6 +190,8 @@ class Trajectory:
     d: Array
     d_dot: Array
     tau: Array
+    #: internal states of stateful elements (friction with memory), when the model has any
+    states: dict | None = None
 
     def snapshots(self, model: CornerModel) -> Snapshot:
         return model.snapshot(self.theta, self.theta_dot, self.d, self.d_dot, self.t, self.tau)
@@ -196,8 +205,11 @@ def simulate(model: CornerModel, inputs: Inputs, theta0: float | Array, theta_do
     direction-split damping coefficients, which switch where their velocity is zero), so a
     fixed small step resolves the regime switches; the stiffest element (the ~3800 lbf/in
     bushings) has a period far above the step. ``theta0`` may be an array: a batch integrates
-    together.
+    together. Models with stateful elements (``n_states > 0``, see :func:`stateful_elements`)
+    integrate those states alongside (:func:`_simulate_with_states`).
     """
+    if stateful_elements(model):
+        return _simulate_with_states(model, inputs, theta0, theta_dot0, t_end, dt_out, substeps)
     n_out = int(round(t_end / dt_out)) + 1
     h = dt_out / substeps
     th = np.array(theta0, float)
@@ -232,6 +244,75 @@ def simulate(model: CornerModel, inputs: Inputs, theta0: float | Array, theta_do
         if not np.all(np.isfinite(th)):
             raise FloatingPointError(f"simulation diverged at t = {t:.3f} s")
     return Trajectory(t_arr, out_th, out_om, out_d, out_dd, out_tau)
+
+
+# ---------------------------------------------------------------------------------------------
+# Optional internal states (additive): friction with memory (Dahl, LuGre) and the like
+# ---------------------------------------------------------------------------------------------
+def stateful_elements(model: CornerModel) -> list[ForceElement]:
+    """Elements that carry internal states: they set ``n_states > 0`` and implement
+    ``initial_state(k) -> (n_states, *shape)``, ``state_derivative(k, z)`` and
+    ``generalized_force_state(k, z)``. Their plain ``generalized_force(k)`` is the
+    steady-state law (used where no state is integrated, e.g. the statics)."""
+    return [e for e in model.elements if getattr(e, "n_states", 0)]
+
+
+def _simulate_with_states(model: CornerModel, inputs: Inputs, theta0: float | Array,
+                          theta_dot0: float | Array, t_end: float, dt_out: float,
+                          substeps: int) -> Trajectory:
+    """RK4 as :func:`simulate`, with the internal states of stateful elements integrated
+    alongside theta and theta_dot (one augmented state vector)."""
+    stateful = stateful_elements(model)
+    plain = [e for e in model.elements if not getattr(e, "n_states", 0)]
+    n_out = int(round(t_end / dt_out)) + 1
+    h = dt_out / substeps
+    th = np.array(theta0, float)
+    om = np.array(theta_dot0, float) * np.ones_like(th)
+    shape = th.shape
+    t_arr = np.arange(n_out) * dt_out
+    d0, dd0 = inputs.actuator(0.0)
+    k0 = model.snapshot(th, om, d0, dd0, 0.0, inputs.wheel_torque(0.0))
+    zs = [np.asarray(e.initial_state(k0), float) * np.ones((e.n_states, *shape)) for e in stateful]
+    out = {n: np.empty((n_out, *shape)) for n in ("th", "om", "d", "dd", "tau")}
+    out_z = [np.empty((n_out, *z.shape)) for z in zs]
+
+    def f(t: float, th: Array, om: Array, zs: list[Array]) -> tuple[Array, Array, list[Array]]:
+        d, dd = inputs.actuator(t)
+        k = model.snapshot(th, om, d, dd, t, inputs.wheel_torque(t))
+        q = np.zeros(np.broadcast(k.theta, k.d).shape)
+        for e in plain:
+            q = q + e.generalized_force(k)
+        dz = []
+        for e, z in zip(stateful, zs):
+            q = q + e.generalized_force_state(k, z)
+            dz.append(e.state_derivative(k, z))
+        m, dm = model.mass(th)
+        return om, (q - 0.5 * dm * om**2) / m, dz
+
+    for i in range(n_out):
+        t = t_arr[i]
+        out["th"][i], out["om"][i] = th, om
+        out["d"][i], out["dd"][i] = inputs.actuator(t)
+        out["tau"][i] = inputs.wheel_torque(t)
+        for oz, z in zip(out_z, zs):
+            oz[i] = z
+        if i == n_out - 1:
+            break
+        for j in range(substeps):
+            tj = t + j * h
+            k1t, k1o, k1z = f(tj, th, om, zs)
+            k2t, k2o, k2z = f(tj + 0.5 * h, th + 0.5 * h * k1t, om + 0.5 * h * k1o,
+                              [z + 0.5 * h * a for z, a in zip(zs, k1z)])
+            k3t, k3o, k3z = f(tj + 0.5 * h, th + 0.5 * h * k2t, om + 0.5 * h * k2o,
+                              [z + 0.5 * h * a for z, a in zip(zs, k2z)])
+            k4t, k4o, k4z = f(tj + h, th + h * k3t, om + h * k3o, [z + h * a for z, a in zip(zs, k3z)])
+            th = th + h / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t)
+            om = om + h / 6.0 * (k1o + 2 * k2o + 2 * k3o + k4o)
+            zs = [z + h / 6.0 * (a + 2 * b + 2 * c + e_) for z, a, b, c, e_ in zip(zs, k1z, k2z, k3z, k4z)]
+        if not np.all(np.isfinite(th)):
+            raise FloatingPointError(f"simulation diverged at t = {t:.3f} s")
+    states = {getattr(e, "name", str(i)): oz for i, (e, oz) in enumerate(zip(stateful, out_z))}
+    return Trajectory(t_arr, out["th"], out["om"], out["d"], out["dd"], out["tau"], states)
 
 
 #: elements on the series-elastic side of the actuator (their moment passes through it)

@@ -59,10 +59,12 @@ class EstimatorSettings:
     gate: float = 0.9999                                  #: chi-square probability of the gate
     recover_after: int = 4                                #: consecutive gated encoder samples ...
     recover_inflation: float = 25.0                       #: ... then P is inflated by this and the sample used
+    recover_offset_inflation: float = 4.0                 #: ... the offset's variance by this
     max_predict: float = 1.0                              #: s; a longer gap re-initialises
     maneuver_nis: float = 0.999                           #: encoder NIS quantile that flags an impulse ...
     maneuver_boost: float = 4.0                           #: ... then Q on tau is multiplied by this ...
-    maneuver_steps: int = 10                              #: ... for this many predictions (b frozen)
+    maneuver_steps: int = 10                              #: ... for this many predictions
+    offset_freeze: float = 0.5                            #: s after a detected impulse without offset learning
 
     def process_noise(self, dt: float, boost: float = 1.0) -> Array:
         a = np.exp(-dt / self.tau_corr)
@@ -146,12 +148,16 @@ class CornerEstimator:
             except ImportError:       # numba unavailable: the numpy path serves
                 process = None
         self._process = process or self._numpy_process
+        #: evaluate outputs, margins and regime with the compiled kernels where the process
+        #: model is the compiled nominal one (:mod:`.fastoutputs`); False: the numpy reference
+        self.fast_outputs = True
         s = settings
         p0 = np.diag([s.theta_sigma0**2, s.theta_dot_sigma0**2, s.tau_sigma**2, s.offset_sigma0**2])
         self.ufilter = UnscentedFilter(4, self._fx, np.zeros(4), p0, s.process_noise(0.01), gate=s.gate)
         self.initialised = False
         self._gated = 0
         self._boost_left = 0
+        self._freeze_until = -np.inf
         from scipy.stats import chi2
         self._maneuver_threshold = {1: chi2.ppf(settings.maneuver_nis, 1), 2: chi2.ppf(settings.maneuver_nis, 2)}
         self.last_nis: dict[str, float] = {}
@@ -235,6 +241,7 @@ class CornerEstimator:
         self.initialised = True
         self._gated = 0
         self._boost_left = 0
+        self._freeze_until = -np.inf
 
     def add_encoder(self, t: float, theta: float, velocity: float | None = None) -> bool:
         """Update with an accepted (glitch-filtered) encoder sample; returns whether used."""
@@ -255,23 +262,28 @@ class CornerEstimator:
             hx = lambda X: X[:, :1]  # noqa: E731
         # during a detected impulse the offset is not corrected from the encoder: the motion
         # is the impulse's, and the SEE's kink makes the unscented correlations unreliable
-        frozen = (3,) if self._boost_left > 0 else ()
-        res = self.ufilter.update_with(z, R, hx, frozen=frozen)
+        frozen = (3,) if (self._boost_left > 0 or t < self._freeze_until) else ()
+        surprise = (self._maneuver_threshold[z.size], (3,))
+        res = self.ufilter.update_with(z, R, hx, frozen=frozen, freeze_above=surprise)
         if not res.accepted and res.reason == "innovation gate":
             self._gated += 1
             if self._gated >= s.recover_after:
                 # The encoder has disagreed for several samples in a row: the filter has lost
                 # the corner (an impulse larger than its torque model), not met an outlier.
                 self.ufilter.counts["gate recovery: covariance inflated"] += 1
-                self.ufilter.P = self.ufilter.P * s.recover_inflation
+                # reopen the covariance; the offset keeps its value (frozen below) and its
+                # uncertainty grows less, so that it re-learns once the corner is quiet again
+                scale = np.sqrt(np.array([s.recover_inflation] * 3 + [s.recover_offset_inflation]))
+                self.ufilter.P = self.ufilter.P * np.outer(scale, scale)
                 self.ufilter.sigmas_f = self.ufilter.points_fn.sigma_points(self.ufilter.x, self.ufilter.P)
-                res = self.ufilter.update_with(z, R, hx, gate=False, frozen=frozen)
+                res = self.ufilter.update_with(z, R, hx, gate=False, frozen=(3,))
         if res.accepted:
             self._gated = 0
         if np.isfinite(res.nis) and res.nis > self._maneuver_threshold[z.size]:
             # an impulse the torque model did not expect: open up tau and b for a few steps
             # (adaptive process noise, "manoeuvre detection")
             self._boost_left = s.maneuver_steps
+            self._freeze_until = t + s.offset_freeze
             self.ufilter.counts["impulse detected: process noise raised"] += 1
         self.last_nis["encoder"] = res.nis
         return res.accepted
@@ -289,7 +301,23 @@ class CornerEstimator:
         return res.accepted
 
     # -- outputs ----------------------------------------------------------------------------------
+    def fast_pv(self) -> Array | None:
+        """The packed parameters of the compiled path, or None where the numpy path serves."""
+        if not self.fast_outputs:
+            return None
+        from .fastprocess import FastProcess
+        return self._process.pv if isinstance(self._process, FastProcess) else None
+
+    def _fast_eval(self, pv: Array, X: Array, strap: float = np.nan) -> Array:
+        from .fastoutputs import evaluate
+        d, v = self._d(X)
+        p = self.model.params
+        return evaluate(pv, X, d, v, p.sea.actuator_force_rating, strap, p.rover.swingarm_range[0])
+
     def _outputs(self, X: Array) -> Array:
+        pv = self.fast_pv()
+        if pv is not None:
+            return self._fast_eval(pv, X)[:, :10]
         d, v = self._d(X)
         m = self.model
         acc = m.acceleration(self.t, X[:, 0], X[:, 1], d, v, X[:, 2])
@@ -337,9 +365,13 @@ class CornerEstimator:
             mean = f.Wm @ out
             dev = out - mean
             cov = (dev.T * f.Wc) @ dev
-            d, v = self._d(x[None, :])
-            k = self.model.snapshot(x[:1], x[1:2], d, v)
-            regime = int(self.model.regime(k)[0])
+            pv = self.fast_pv()
+            if pv is not None:
+                regime = int(self._fast_eval(pv, x[None, :])[0, 15])
+            else:
+                d, v = self._d(x[None, :])
+                k = self.model.snapshot(x[:1], x[1:2], d, v)
+                regime = int(self.model.regime(k)[0])
         finally:
             self.t = saved
         sig_out = np.sqrt(np.maximum(np.diag(cov), 0.0))

@@ -42,30 +42,92 @@ class _Sample:
     v: Optional[float]
 
 
-def _fit_predict(ts: np.ndarray, xs: np.ndarray, t0: float) -> tuple[float, float]:
-    """Predict x(t0) by least squares (quadratic with >= 4 points, else linear/constant).
-
-    Returns the prediction and its noise gain g: the prediction's variance is g times the
-    variance of one sample (g grows when t0 lies outside or far from the points).
-    """
-    n = len(ts)
-    tt = ts - t0
-    deg = 2 if n >= 4 else (1 if n >= 2 else 0)
+def _design(tt: np.ndarray, deg: int) -> np.ndarray:
     scale = max(float(np.max(np.abs(tt))), 1e-9)
-    a = np.vander(tt / scale, deg + 1)
+    return np.vander(tt / scale, deg + 1)
+
+
+def _fit_predict_np(ts: np.ndarray, xs: np.ndarray, t0: float) -> tuple[float, float]:
+    """Reference (numpy) version of :func:`_fit_predict`."""
+    n = len(ts)
+    deg = 2 if n >= 4 else (1 if n >= 2 else 0)
+    a = _design(ts - t0, deg)
     ata_inv = np.linalg.inv(a.T @ a)
     coef = ata_inv @ (a.T @ xs)
     return float(coef[-1]), float(ata_inv[-1, -1])
 
 
-def _ssr(ts: np.ndarray, xs: np.ndarray) -> float:
-    """Residual sum of squares of the local quadratic (linear below four points) fit."""
-    tt = ts - ts.mean()
+def _ssr_np(ts: np.ndarray, xs: np.ndarray) -> float:
+    """Reference (numpy) version of :func:`_ssr`."""
     deg = 2 if len(ts) >= 4 else 1
-    scale = max(float(np.max(np.abs(tt))), 1e-9)
-    a = np.vander(tt / scale, deg + 1)
+    a = _design(ts - ts.mean(), deg)
     coef, *_ = np.linalg.lstsq(a, xs, rcond=None)
     return float(np.sum((xs - a @ coef) ** 2))
+
+
+try:
+    from .. import fast as _fast
+
+    @_fast._jit()
+    def _normal(tt, xs, deg):
+        n = tt.size
+        scale = 1e-9
+        for i in range(n):
+            scale = max(scale, abs(tt[i]))
+        m = deg + 1
+        ata = np.zeros((m, m))
+        atb = np.zeros(m)
+        row = np.zeros(m)
+        for i in range(n):
+            u_ = tt[i] / scale
+            for j in range(m):
+                row[j] = u_ ** (deg - j)
+            for j in range(m):
+                atb[j] += row[j] * xs[i]
+                for k in range(m):
+                    ata[j, k] += row[j] * row[k]
+        return ata, atb, scale
+
+    @_fast._jit()
+    def _fit_predict_nb(ts, xs, t0):
+        n = ts.size
+        deg = 2 if n >= 4 else (1 if n >= 2 else 0)
+        ata, atb, _ = _normal(ts - t0, xs, deg)
+        inv = np.linalg.inv(ata)
+        coef = inv @ atb
+        return coef[deg], inv[deg, deg]
+
+    @_fast._jit()
+    def _ssr_nb(ts, xs):
+        n = ts.size
+        deg = 2 if n >= 4 else 1
+        tt = ts - ts.mean()
+        ata, atb, scale = _normal(tt, xs, deg)
+        coef = np.linalg.solve(ata, atb)
+        ssr = 0.0
+        for i in range(n):
+            u_ = tt[i] / scale
+            f = 0.0
+            for j in range(deg + 1):
+                f += coef[j] * u_ ** (deg - j)
+            ssr += (xs[i] - f) ** 2
+        return ssr
+
+    def _fit_predict(ts: np.ndarray, xs: np.ndarray, t0: float) -> tuple[float, float]:
+        """Predict x(t0) by least squares (quadratic with >= 4 points, else linear/constant).
+
+        Returns the prediction and its noise gain g: the prediction's variance is g times the
+        variance of one sample (g grows when t0 lies outside or far from the points).
+        """
+        p, g = _fit_predict_nb(ts, xs, float(t0))
+        return float(p), float(g)
+
+    def _ssr(ts: np.ndarray, xs: np.ndarray) -> float:
+        """Residual sum of squares of the local quadratic (linear below four points) fit."""
+        return float(_ssr_nb(ts, xs))
+except ImportError:        # numba unavailable: the numpy versions serve
+    _fit_predict = _fit_predict_np
+    _ssr = _ssr_np
 
 
 class StreamingGlitchFilter:

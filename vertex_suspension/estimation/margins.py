@@ -62,14 +62,17 @@ class CornerMargins:
 
 
 def corner_margins(estimator, t: float | None = None,
-                   settings: MarginSettings = MarginSettings()) -> CornerMargins | None:
+                   settings: MarginSettings = MarginSettings(),
+                   pred: tuple[np.ndarray, np.ndarray] | None = None) -> CornerMargins | None:
     """Margins of a :class:`~vertex_suspension.estimation.corner.CornerEstimator`'s state,
-    at the filter time or predicted to ``t``."""
+    at the filter time or predicted to ``t``. ``pred``: the caller's ``estimator.predicted(t)``
+    if it has it already (the same prediction, not computed twice)."""
     est = estimator
     if not est.initialised or est.t is None:
         return None
     t = est.t if t is None else t
-    pred = est.predicted(t)
+    if pred is None:
+        pred = est.predicted(t)
     if pred is None:
         return None
     x, P = pred
@@ -79,9 +82,13 @@ def corner_margins(estimator, t: float | None = None,
     est.t = t
     try:
         sig = f.points_fn.sigma_points(x, P)
-        d, v = est._d(sig)
-        with np.errstate(invalid="ignore"):
-            out = margin_values(model, sig[:, 0], sig[:, 1], d, v, settings)
+        pv = est.fast_pv() if hasattr(est, "fast_pv") else None
+        if pv is not None:
+            out = est._fast_eval(pv, sig, settings.strap_tension_rating)[:, 10:15]
+        else:
+            d, v = est._d(sig)
+            with np.errstate(invalid="ignore"):
+                out = margin_values(model, sig[:, 0], sig[:, 1], d, v, settings)
     finally:
         est.t = saved
     mean = f.Wm @ out

@@ -77,10 +77,14 @@ class CornerPipeline:
             heapq.heappush(self._queue, (t, self._seq, force))
             self._seq += 1
 
-    def push_encoder(self, t: float, theta: float, velocity: float | None = None) -> list[CornerEstimate]:
+    def push_encoder(self, t: float, theta: float, velocity: float | None = None,
+                     estimates: bool = True) -> list[CornerEstimate]:
+        """``estimates=False``: filter only, return nothing (a caller that reads the filter
+        itself, as :class:`~.vehicle_estimator.VehicleEstimator` does, skips the posterior's
+        output transform)."""
         if not self._check("encoder", t, theta, velocity):
             return []
-        return self._process(self.glitch.push(t, theta, velocity))
+        return self._process(self.glitch.push(t, theta, velocity), estimates)
 
     def flush(self) -> list[CornerEstimate]:
         out = self._process(self.glitch.flush())
@@ -96,7 +100,7 @@ class CornerPipeline:
         used = self.estimator.add_load_cell(t, f)
         self.counts["load_cell:used" if used else "load_cell:rejected:gate or not ready"] += 1
 
-    def _process(self, released) -> list[CornerEstimate]:
+    def _process(self, released, estimates: bool = True) -> list[CornerEstimate]:
         out = []
         for r in released:
             while self._queue and self._queue[0][0] < r.t:
@@ -109,6 +113,8 @@ class CornerPipeline:
                 continue
             used = self.estimator.add_encoder(r.t, r.x, r.v)
             self.counts["encoder:used" if used else "encoder:rejected:gate or not ready"] += 1
+            if not estimates:
+                continue
             est = self.estimator.estimate()
             if est is not None:
                 out.append(est)

@@ -20,11 +20,13 @@ The filter's textbook attributes (``x``, ``P``, ``Q``, ``R``, ``K``, ``y``, ``S`
 from __future__ import annotations
 
 from collections import Counter
+import functools
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.stats import chi2
 
 Array = np.ndarray
@@ -37,9 +39,45 @@ class UpdateResult:
     reason: str = ""
 
 
+@functools.lru_cache(maxsize=None)
+def _chi2_ppf(q: float, dof: int) -> float:
+    """``chi2.ppf(q, dof)``, computed once per (q, dof): it is the gate of every update."""
+    return float(chi2.ppf(q, dof))
+
+
+class _MerwePoints(MerweScaledSigmaPoints):
+    """filterpy's Van der Merwe points, the same numbers with less overhead per call.
+
+    filterpy computes ``U = scipy.linalg.cholesky((lambda + n) P)`` (LAPACK ``dpotrf``, upper,
+    other triangle zeroed) and rows ``x - (-U[k])``, ``x - U[k]``; this calls the same LAPACK
+    routine directly and fills the rows in two vectorised subtractions, which gives the same
+    floats bit for bit (``test_ukf`` checks it), in about a third of the time.
+    """
+
+    def sigma_points(self, x, P):  # type: ignore[override]
+        n = self.n
+        x = np.asarray(x, float)
+        P = np.asarray(P, float)
+        if x.shape != (n,) or P.shape != (n, n):
+            return super().sigma_points(x, P)
+        a = (self.alpha**2 * (n + self.kappa)) * P
+        if not np.isfinite(a).all():
+            raise ValueError("array must not contain infs or NaNs")
+        U, info = _dpotrf(a, lower=0, overwrite_a=1, clean=1)
+        if info > 0:
+            raise np.linalg.LinAlgError(f"{info}-th leading minor of the array is not positive definite")
+        if info < 0:
+            raise ValueError(f"LAPACK reported an illegal value in {-info}-th argument of POTRF")
+        sigmas = np.empty((2 * n + 1, n))
+        sigmas[0] = x
+        sigmas[1:n + 1] = x - (-U)
+        sigmas[n + 1:] = x - U
+        return sigmas
+
+
 def sigma_points(n: int, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> MerweScaledSigmaPoints:
     """Van der Merwe's scaled sigma points; alpha = 1, kappa = 0 keeps every weight >= 0."""
-    return MerweScaledSigmaPoints(n, alpha=alpha, beta=beta, kappa=kappa)
+    return _MerwePoints(n, alpha=alpha, beta=beta, kappa=kappa)
 
 
 class UnscentedFilter(UnscentedKalmanFilter):
@@ -53,6 +91,7 @@ class UnscentedFilter(UnscentedKalmanFilter):
         self.Q = np.array(Q, float)
         self.gate = gate
         self.counts: Counter[str] = Counter()
+        self._gate_cache: dict[tuple[float, int], float] = {}
         self.events: list[str] = []
         self.reset()
 
@@ -98,12 +137,14 @@ class UnscentedFilter(UnscentedKalmanFilter):
 
     # -- update --------------------------------------------------------------------------------
     def update_with(self, z: Array, R: Array, hx_batch: Callable[[Array], Array],
-                    gate: bool = True, frozen: tuple[int, ...] = ()) -> UpdateResult:
+                    gate: bool = True, frozen: tuple[int, ...] = (),
+                    freeze_above: tuple[float, tuple[int, ...]] | None = None) -> UpdateResult:
         """Measurement update with ``hx_batch(sigmas (N, n)) -> (N, m)``; gated by NIS.
 
         ``frozen`` state indices are not corrected by this measurement (Schmidt "consider"
         states): their gain rows are zero, and P is updated with the form valid for any gain,
-        P - K Pxz' - Pxz K' + K S K'.
+        P - K Pxz' - Pxz K' + K S K'. ``freeze_above = (nis, indices)`` also freezes those
+        states when this very innovation's NIS exceeds ``nis`` (decided before correcting).
         """
         z = np.atleast_1d(np.asarray(z, float))
         if not np.all(np.isfinite(z)):
@@ -128,10 +169,12 @@ class UnscentedFilter(UnscentedKalmanFilter):
             self.counts["rejected:singular innovation covariance"] += 1
             return UpdateResult(False, float("nan"), "singular innovation covariance")
         nis = float(y @ SI @ y)
-        if gate and nis > chi2.ppf(self.gate, z.size):
+        if gate and nis > _chi2_ppf(self.gate, z.size):
             self.counts["rejected:innovation gate"] += 1
             return UpdateResult(False, nis, "innovation gate")
         K = Pxz @ SI
+        if freeze_above is not None and nis > freeze_above[0]:
+            frozen = tuple(sorted(set(frozen) | set(freeze_above[1])))
         if frozen:
             K[list(frozen), :] = 0.0
             self.P = self.P - K @ Pxz.T - Pxz @ K.T + K @ S @ K.T
@@ -147,6 +190,12 @@ class UnscentedFilter(UnscentedKalmanFilter):
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self.counts["accepted"] += 1
         return UpdateResult(True, nis)
+
+    def _gate_threshold(self, m: int) -> float:
+        key = (self.gate, m)
+        if key not in self._gate_cache:
+            self._gate_cache[key] = float(chi2.ppf(self.gate, m))
+        return self._gate_cache[key]
 
     # -- covariance hygiene --------------------------------------------------------------------
     def _hygiene(self) -> bool:

@@ -172,7 +172,7 @@ class VehicleEstimator:
             return []
         t = self._t(stamp_ns)
         for c, (theta, v) in rows:
-            self.pipelines[c].push_encoder(t, theta, v)
+            self.pipelines[c].push_encoder(t, theta, v, estimates=False)
             self._last_data[c]["encoder"] = stamp_ns
             self.counts["swingarm:used"] += 1
         return self.frames(stamp_ns)
@@ -196,7 +196,9 @@ class VehicleEstimator:
         for c in self.corner_names:
             est = self.pipelines[c].estimator
             stale = self._stale(c, stamp_ns)
-            e = est.nowcast(t) if est.initialised and est.t is not None and t >= est.t else None
+            # one prediction to t serves the nowcast and the margins
+            pred = est.predicted(t) if est.initialised and est.t is not None and t >= est.t else None
+            e = est._estimate(t, *pred) if pred is not None else None
             ok = e is not None and not stale
             for topic, qs in (("estimates", STATE_QUANTITIES), ("forces", FORCE_QUANTITIES)):
                 for q in qs:
@@ -208,7 +210,7 @@ class VehicleEstimator:
             f["regime"].values.append(float(e.regime) if e else float("nan"))
             f["regime"].sigmas.append(0.0)
             f["regime"].valid.append(bool(ok))
-            m = corner_margins(est, t, self.settings.margins) if e is not None else None
+            m = corner_margins(est, t, self.settings.margins, pred=pred) if e is not None else None
             for q in MARGINS:
                 f["margins"].names.append(f"{c}/{q}")
                 f["margins"].values.append(m.values[q] if m else float("nan"))

@@ -1,0 +1,63 @@
+"""Corner filter speed: one filter step for all four corners (glitch filter, predict, update).
+
+``ukf_tick_ms_median`` / ``ukf_tick_ms_p99``: per 100 Hz tick, the four corners' actuator and
+encoder samples through their pipelines (the load cell too on FR), over a 20 s SYNTHETIC
+impulse recording, after a warm-up that excludes numba compilation.
+``frame_ms_median``: the output frames of one tick (nowcasts, member forces, margins and the
+vehicle frame with their unscented uncertainties), measured separately.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from vertex_suspension.dynamics import CornerModel
+from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator
+from vertex_suspension.params import load_config
+from vertex_suspension.synthetic import SensorModel, impulse_scenario, record
+
+NAMES = ["fr", "fl", "rr", "rl"]
+_CACHE: dict = {}
+
+
+def _measure():
+    if _CACHE:
+        return _CACHE
+    cfg = load_config()
+    recs = {}
+    for c in NAMES:
+        m = CornerModel(cfg.corner(c))
+        recs[c] = record(m, impulse_scenario(m, theta_deg=12.0, magnitude=3000.0, t0=5.0, t_end=20.0),
+                         SensorModel(glitches=False), seed=3)
+    ve = VehicleEstimator(cfg)
+    ticks, frames = [], []
+    t0 = 1_700_000_000 * 10**9
+    n = len(recs["fr"].encoder_t)
+    for k in range(n):
+        st = t0 + int(round(recs["fr"].encoder_t[k] * 1e9))
+        a = time.perf_counter()
+        for c in NAMES:
+            r = recs[c]
+            pipe = ve.pipelines[c]
+            tt = ve._t(st)
+            pipe.push_actuator(tt, r.actuator_d[k], r.actuator_velocity[k])
+            if r.load_cell_t is not None:
+                pipe.push_load_cell(tt, r.load_cell_force[k])
+            pipe.push_encoder(tt, r.encoder_theta[k])
+            ve._last_data[c]["encoder"] = ve._last_data[c]["actuator"] = st
+        b = time.perf_counter()
+        ve.frames(st)
+        c2 = time.perf_counter()
+        if k > 100:                      # warm-up: numba compilation, filter start
+            ticks.append(b - a)
+            frames.append(c2 - b)
+    _CACHE.update(tick=np.array(ticks) * 1e3, frame=np.array(frames) * 1e3)
+    return _CACHE
+
+
+BENCHMARKS = {
+    "ukf_tick_ms_median": lambda: float(np.median(_measure()["tick"])),
+    "ukf_tick_ms_p99": lambda: float(np.percentile(_measure()["tick"], 99)),
+    "frame_ms_median": lambda: float(np.median(_measure()["frame"])),
+}
