@@ -131,7 +131,7 @@ class UnscentedFilter(UnscentedKalmanFilter):
             return False
         # redraw the sigma points from the prior so the update sees the process noise too
         # (exact on linear models; filterpy reuses the propagated points)
-        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f = self._sigmas_from_chol()
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         return True
 
@@ -163,11 +163,17 @@ class UnscentedFilter(UnscentedKalmanFilter):
         dx = self.sigmas_f - self.x
         Pxz = (dx.T * self.Wc) @ dz
         y = z - zp
-        try:
-            SI = np.linalg.inv(S)
-        except np.linalg.LinAlgError:
-            self.counts["rejected:singular innovation covariance"] += 1
-            return UpdateResult(False, float("nan"), "singular innovation covariance")
+        if S.shape == (1, 1):           # one measurement: a scalar division
+            if not S[0, 0] > 0.0:
+                self.counts["rejected:singular innovation covariance"] += 1
+                return UpdateResult(False, float("nan"), "singular innovation covariance")
+            SI = 1.0 / S
+        else:
+            try:
+                SI = np.linalg.inv(S)
+            except np.linalg.LinAlgError:
+                self.counts["rejected:singular innovation covariance"] += 1
+                return UpdateResult(False, float("nan"), "singular innovation covariance")
         nis = float(y @ SI @ y)
         if gate and nis > _chi2_ppf(self.gate, z.size):
             self.counts["rejected:innovation gate"] += 1
@@ -186,7 +192,7 @@ class UnscentedFilter(UnscentedKalmanFilter):
         # the posterior sigma points for a following update at the same time
         if not self._hygiene():
             return UpdateResult(False, nis, "re-initialised")
-        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f = self._sigmas_from_chol()
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self.counts["accepted"] += 1
         return UpdateResult(True, nis)
@@ -204,7 +210,7 @@ class UnscentedFilter(UnscentedKalmanFilter):
             return False
         self.P = 0.5 * (self.P + self.P.T)
         try:
-            np.linalg.cholesky(self.P)
+            self._chol = np.linalg.cholesky(self.P)
         except np.linalg.LinAlgError:
             w, v = np.linalg.eigh(self.P)
             floor = 1e-12 * max(float(np.max(np.abs(np.diag(self.P0)))), 1e-300)
@@ -212,11 +218,19 @@ class UnscentedFilter(UnscentedKalmanFilter):
             self.P = 0.5 * (self.P + self.P.T)
             self.counts["repaired covariance"] += 1
             try:
-                np.linalg.cholesky(self.P)
+                self._chol = np.linalg.cholesky(self.P)
             except np.linalg.LinAlgError:
                 self._reinit("covariance not positive definite")
                 return False
         return True
+
+    def _sigmas_from_chol(self) -> Array:
+        """Sigma points of (x, P) from the Cholesky factor the hygiene check just computed."""
+        pts = self.points_fn
+        n = pts.n
+        lam = pts.alpha**2 * (n + pts.kappa) - n
+        U = np.sqrt(lam + n) * self._chol.T
+        return np.vstack([self.x[None, :], self.x + U, self.x - U])
 
     def transform(self, fn: Callable[[Array], Array]) -> tuple[Array, Array]:
         """Mean and covariance of ``fn(sigmas) -> (N, k)`` over the current x, P (unscented)."""
