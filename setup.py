@@ -12,7 +12,9 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml", "README.md"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
-        ("share/" + package_name + "/bags", glob("bags/*.mcap") + glob("bags/*.yaml")),
+        ("share/" + package_name + "/bags", glob("bags/*.mcap") + glob("bags/*.yaml") + glob("bags/*.md")),
+        # each sample bag is a rosbag2 directory (metadata.yaml + one .mcap)
+        *[("share/" + package_name + "/" + d.rstrip("/"), glob(d + "*")) for d in sorted(glob("bags/*/"))],
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -25,6 +27,9 @@ setup(
         "console_scripts": [
             "vertex-suspension = vertex_suspension.cli:main",
             "vertex_suspension = vertex_suspension.cli:main",
+            "suspension_node = vertex_suspension.node:main",
+            "vertex-suspension-node = vertex_suspension.node:main",
+            "leveling_example = vertex_suspension.node:leveling_main",
         ],
     },
 )

@@ -195,6 +195,9 @@ class CornerEstimator:
         return d_in - X[:, 3], v
 
     def _see_force(self, X: Array) -> Array:
+        pv = self.fast_pv()
+        if pv is not None:             # the same member law, compiled (see fastoutputs)
+            return self._fast_eval(pv, X)[:, 4]
         d, v = self._d(X)
         k = self.model.snapshot(X[:, 0], X[:, 1], d, v)
         return -self.model.element_forces(k)["member_force"]

@@ -1,0 +1,41 @@
+"""Benchmark of the offline replay (the live node's code path) on a SYNTHETIC recording.
+
+* ``replay_realtime_factor``: a 300 s, 100 Hz, four-corner sweep (``vertex-suspension simulate
+  sweep``: encoder with glitch samples, actuator, FR load cell, IMU, truth) replayed offline
+  through the node's callbacks and the VehicleEstimator, reading the bag included, writing no
+  output files: seconds of data per second of wall time. The bag is generated once, outside the
+  timing. One replay takes about two minutes on the shared 2-core machine, so the figure is the
+  median of ``VERTEX_BENCH_REPEATS`` runs (default 1). Target: at least 20.
+"""
+from __future__ import annotations
+
+import functools
+import os
+import statistics
+import tempfile
+from pathlib import Path
+
+
+@functools.lru_cache(maxsize=None)
+def _bag() -> Path:
+    from vertex_suspension import scenarios as S
+    from vertex_suspension.params import load_config
+
+    d = Path(tempfile.mkdtemp(prefix="vertex_bench_")) / "sweep"
+    run = S.run_sweep(load_config(), seed=1)
+    S.write_run(run, d, S.bag_metadata(run, 1, "", "vertex.yaml", []))
+    return d
+
+
+def replay_realtime_factor() -> float:
+    from vertex_suspension import replay
+
+    bag = _bag()
+    out = []
+    for _ in range(int(os.environ.get("VERTEX_BENCH_REPEATS", "1"))):
+        res = replay.run_replay([bag], progress=False)
+        out.append(res.summary["real_time_factor"])
+    return statistics.median(out)
+
+
+BENCHMARKS = {"replay_realtime_factor": replay_realtime_factor}

@@ -1,0 +1,49 @@
+# Run-time parameters of the VERTEX suspension estimator node (standard ros__parameters form).
+# Used live:    ros2 run vertex_suspension suspension_node --ros-args --params-file config/estimator.yaml
+#               (or: vertex-suspension-node --ros-args --params-file config/estimator.yaml)
+# and offline:  vertex-suspension replay BAG --params config/estimator.yaml --out DIR
+# Every value is SI. Each entry: meaning [unit] (allowed range); the value here is the default.
+# Changes at run time (ros2 param set) are checked; a refused change returns the reason, and an
+# accepted one rebuilds and resets the estimator (counted as reset:parameters changed).
+/**:
+  ros__parameters:
+    # corner configuration YAML (empty: the bundled config/vertex.yaml) [-]
+    config_path: ""
+    # corners to estimate, a subset of fr, fl, rr, rl [-]
+    corners: ["fr", "fl", "rr", "rl"]
+    # encoder or actuator silence after which a corner's outputs are invalid [s] (0.02 .. 10.0)
+    stale_timeout: 0.25
+    # period of the staleness watchdog (publishes invalid outputs when all swingarm data stop) [s] (0.005 .. 1.0)
+    watchdog_period: 0.05
+    # period of /diagnostics [s] (0.05 .. 60.0)
+    diagnostics_period: 1.0
+    # a stamp this far behind the last one resets the estimator (looping bag, sim time); smaller steps back are rejected as out of order [s] (0.01 .. 3600.0)
+    time_jump: 0.5
+    # IMU silence after which the attitude (tip-over margin, load shares) is not used [s] (0.01 .. 60.0)
+    imu_timeout: 0.5
+    # attitude one-sigma used for the tip-over margin [rad] (0.0 .. 0.5)
+    imu_sigma: 0.005235987755982988
+    # rebuild a corner model when its attitude load share moves this much [-] (0.0 .. 0.5)
+    load_share_update: 0.02
+    # spurious-sample threshold in robust standard deviations [-] (1.0 .. 100.0)
+    glitch_k: 6.0
+    # encoder noise beyond 13-bit quantisation [rad] (0.0 .. 0.1)
+    encoder_extra_sigma: 0.0
+    # load-cell one-sigma [N] (0.01 .. 10000.0)
+    load_cell_sigma: 13.344664845781498
+    # drive report lag compensated in the actuator input [s] (0.0 .. 1.0)
+    actuator_lag: 0.05
+    # stationary one-sigma of the unknown wheel torque [N m] (1.0 .. 100000.0)
+    tau_sigma: 500.0
+    # correlation time of the wheel torque [s] (0.001 .. 100.0)
+    tau_corr: 0.2
+    # retention strap + bushing tension rating (tension margin) [N] (1.0 .. 1000000.0)
+    strap_tension_rating: 6672.3324228907495
+    # margins invalid above this swingarm-angle uncertainty [rad] (1e-06 .. 1.0)
+    max_theta_sigma: 0.017453292519943295
+    # force margins invalid above this uncertainty [N] (1.0 .. 1000000.0)
+    max_force_sigma: 1334.46648457815
+    # sag margin invalid above this uncertainty [N m] (1.0 .. 1000000.0)
+    max_moment_sigma: 372.84993579113507
+    # history depth of the subscriptions (sensor-data QoS: best effort, volatile) and of the reliable output publishers [-] (1 .. 1000); read at start only
+    qos_depth: 10
