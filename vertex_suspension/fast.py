@@ -230,10 +230,11 @@ def _power_damping(v, c_pos, c_neg, n_pos, n_neg, split_by):
 
 
 @_jit()
-def _generalized_force(theta, theta_dot, d, d_dot, tau, pv):
-    """Sum of the nominal elements' generalized forces [N m] and the two mass terms.
+def _kinematics(theta, theta_dot, d, d_dot, pv):
+    """The corner's kinematic snapshot (CornerModel.snapshot), shared by every compiled kernel.
 
-    Returns (Q, M, dM/dtheta, reachable).
+    Returns (wx, wy, cx, cy, sin theta, dL_GO/dtheta, L_GO rate, GO deflection, phi, phi rate,
+    dphi/dtheta, dd/dtheta, delta, ddelta/dtheta, delta rate, reachable).
     """
     c = math.cos(theta)
     s = math.sin(theta)
@@ -304,6 +305,18 @@ def _generalized_force(theta, theta_dot, d, d_dot, tau, pv):
     phi_dot = phi_theta * theta_dot + phi_d * d_dot
     delta_theta = delta_phi * phi_theta
     delta_dot = delta_phi * phi_dot
+    return (wx, wy, cx, cy, s, go_dl, go_v, go_x, phi, phi_dot, phi_theta, d_theta, delta, delta_theta,
+     delta_dot, reachable)
+
+
+@_jit()
+def _generalized_force(theta, theta_dot, d, d_dot, tau, pv):
+    """Sum of the nominal elements' generalized forces [N m] and the two mass terms.
+
+    Returns (Q, M, dM/dtheta, reachable).
+    """
+    (wx, wy, cx, cy, s, go_dl, go_v, go_x, phi, phi_dot, phi_theta, d_theta, delta, delta_theta,
+     delta_dot, reachable) = _kinematics(theta, theta_dot, d, d_dot, pv)
 
     total = 0.0
     # GravityLoad

@@ -38,63 +38,8 @@ N_MARGIN = 5
 
 @fast._jit()
 def _point(theta, theta_dot, d, d_dot, tau, pv, rating, strap, theta_lo, out, i):
-    c = math.cos(theta)
-    s = math.sin(theta)
-    wx = pv[I_WHEEL0_X] * c - pv[I_WHEEL0_Y] * s
-    wy = pv[I_WHEEL0_X] * s + pv[I_WHEEL0_Y] * c
-    cx = pv[I_COM0_X] * c - pv[I_COM0_Y] * s
-    cy = pv[I_COM0_X] * s + pv[I_COM0_Y] * c
-    gx = pv[I_GO_ARM_X] * c - pv[I_GO_ARM_Y] * s
-    gy = pv[I_GO_ARM_X] * s + pv[I_GO_ARM_Y] * c
-    gdx = gx - pv[I_GO_CHASSIS_X]
-    gdy = gy - pv[I_GO_CHASSIS_Y]
-    go_len = math.sqrt(gdx * gdx + gdy * gdy)
-    ax = pv[I_ACT_ARM_X] * c - pv[I_ACT_ARM_Y] * s
-    ay = pv[I_ACT_ARM_X] * s + pv[I_ACT_ARM_Y] * c
-    p0x = pv[I_LEVER_PIVOT_X]
-    p0y = pv[I_LEVER_PIVOT_Y]
-    ex = ax - p0x
-    ey = ay - p0y
-    rho = math.sqrt(ex * ex + ey * ey)
-    ra = pv[I_R_ACT_ARM]
-    cc = (rho**2 + ra**2 - d**2) / (2.0 * rho * ra)
-    cc = min(max(cc, -1.0), 1.0)
-    sense = pv[I_SENSE]
-    sq = pv[I_BRANCH] * math.sqrt((1.0 - cc) * (1.0 + cc))
-    cb = ex / rho
-    sb = ey / rho
-    cpsi = cb * cc - sb * sq
-    spsi = sb * cc + cb * sq
-    ca = pv[I_COS_ALPHA_ACT_ARM]
-    sa = pv[I_SIN_ALPHA_ACT_ARM]
-    cp = cpsi * ca + spsi * sa
-    sp = spsi * ca - cpsi * sa
-    phi = sense * math.atan2(sp, cp)
-    pax = p0x + (pv[I_P2A_X] * cp - pv[I_P2A_Y] * sp)
-    pay = p0y + (pv[I_P2A_X] * sp + pv[I_P2A_Y] * cp)
-    rx = ax - pax
-    ry = ay - pay
-    dd = math.sqrt(rx * rx + ry * ry)
-    d_theta = (rx * -ay + ry * ax) / dd
-    qx = pax - p0x
-    qy = pay - p0y
-    d_phi = -(rx * -qy + ry * qx) * sense / dd
-    phi_theta = -d_theta / d_phi
-    phi_d = 1.0 / d_phi
-    psx = p0x + (pv[I_P2S_X] * cp - pv[I_P2S_Y] * sp)
-    psy = p0y + (pv[I_P2S_X] * sp + pv[I_P2S_Y] * cp)
-    vx = psx - pv[I_SEE_LOWER_X]
-    vy = psy - pv[I_SEE_LOWER_Y]
-    see_len = math.sqrt(vx * vx + vy * vy)
-    sqx = psx - p0x
-    sqy = psy - p0y
-    see_dl = sense * (vx * -sqy + vy * sqx) / see_len
-    delta = pv[I_SEE_LENGTH0] - see_len
-    delta_phi = -see_dl
-    go_x = pv[I_GO_UNCOMPRESSED] - go_len
-    phi_dot = phi_theta * theta_dot + phi_d * d_dot
-    delta_theta = delta_phi * phi_theta
-    delta_dot = delta_phi * phi_dot
+    (wx, wy, cx, cy, s, go_dl, go_v, go_x, phi, phi_dot, phi_theta, d_theta, delta, delta_theta,
+     delta_dot, reachable) = fast._kinematics(theta, theta_dot, d, d_dot, pv)
 
     # GO spring force (compression positive)
     keq = pv[I_GO_K_EQ]
