@@ -1,0 +1,122 @@
+"""``vertex-suspension diagnose | identify | blindtest``."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from ..params import ConfigError, load_config
+
+
+def _plugins(specs: Sequence[str]) -> list[type]:
+    from ..plugins import PluginError, fit_parameters, load_class
+    out = []
+    for s in specs:
+        try:
+            cls = load_class(s)
+            fit_parameters(cls)
+        except PluginError as exc:
+            raise ConfigError(str(exc)) from None
+        out.append(cls)
+    return out
+
+
+def _effects(text: str | None) -> list[str] | None:
+    if not text:
+        return None
+    from .candidates import CANDIDATES
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [n for n in names if n not in CANDIDATES]
+    if bad:
+        raise ConfigError(f"--effects: unknown effect(s) {', '.join(bad)}; known: {', '.join(CANDIDATES)}")
+    return names
+
+
+def _load(paths: Sequence[str], corner: str):
+    from .data import load
+    missing = [p for p in paths if not Path(p).exists()]
+    if missing:
+        raise ConfigError(f"no such bag: {', '.join(missing)}")
+    return load(paths, corner)
+
+
+def cmd_diagnose(bags: Sequence[str], holdout: Sequence[str], out: str, config: str | None = None,
+                 effects: str | None = None, plugins: Sequence[str] = (), corner: str = "fr",
+                 progress: bool = True) -> int:
+    from . import report
+    from .engine import diagnose
+    p = load_config(config).corner(corner)
+    plug = _plugins(plugins)
+    names = _effects(effects)
+    train, hold = _load(bags, corner), _load(holdout, corner)
+    print(f"training: {train.describe()}; held-out: {hold.describe()}", file=sys.stderr)
+    d = diagnose(p, train, hold, effects=names, plugins=plug, progress=progress)
+    rep = report.write(d, out)
+    print(f"{rep['verdict']} (held-out gap reduction {100 * rep['final']['holdout_reduction']:.1f} %); "
+          f"wrote {Path(out) / 'report.md'} in {d.timing['total_s']:.0f} s")
+    return 0
+
+
+def cmd_identify(bags: Sequence[str], out: str, holdout: Sequence[str] = (), config: str | None = None,
+                 effects: str | None = None, corner: str = "fr", progress: bool = True) -> int:
+    from .engine import diagnose
+    from .identify import split, write_config
+    p = load_config(config).corner(corner)
+    data = _load(bags, corner)
+    if holdout:
+        train, hold = data, _load(holdout, corner)
+    else:
+        train, hold = split(data)
+    d = diagnose(p, train, hold, effects=_effects(effects), progress=progress)
+    path, notes = write_config(d, out, config)
+    print(f"selected: {', '.join(d.selected) or 'none (no significant gap)'}; wrote {path}")
+    for n in notes:
+        print(f"note: {n}")
+    return 0
+
+
+def cmd_blindtest(trials: int, seed: int, out: str, config: str | None = None, small: bool = False,
+                  progress: bool = True) -> int:
+    from . import blindtest
+    from . import generate as G
+    p = load_config(config).corner("fr")
+    tr, ho = (G.SMALL_TRAIN, G.SMALL_HOLDOUT) if small else (G.TRAIN, G.HOLDOUT)
+    res = blindtest.run(p, trials, seed, out, train=tr, hold=ho, progress=progress)
+    keys = ("trials", "top1_accuracy", "median_holdout_reduction", "false_alarm_rate")
+    print(json.dumps({k: res[k] for k in keys}))
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    dg = sub.add_parser("diagnose", help="sim-to-real gap: where, which effect, how far")
+    dg.add_argument("bags", nargs="+", help="training bags (rosbag2 directories)")
+    dg.add_argument("--holdout", nargs="+", required=True, help="held-out bags")
+    dg.add_argument("--out", required=True, help="output directory (report.md, report.json, plots)")
+    dg.add_argument("--config", help="configuration YAML (default: bundled config/vertex.yaml)")
+    dg.add_argument("--effects", help="comma-separated candidate effects (default: the whole library)")
+    dg.add_argument("--plugin", action="append", default=[], metavar="module:Class",
+                    help="a candidate effect of your own (see docs/diagnosis.md)")
+    dg.add_argument("--corner", default="fr", choices=("fr", "fl", "rr", "rl"))
+    dg.add_argument("--no-progress", action="store_true")
+    dg.set_defaults(handler=lambda a: cmd_diagnose(a.bags, a.holdout, a.out, a.config, a.effects, a.plugin,
+                                                   a.corner, not a.no_progress))
+    idf = sub.add_parser("identify", help="write the as-built configuration the diagnosis finds")
+    idf.add_argument("bags", nargs="+")
+    idf.add_argument("--out", required=True, help="configuration YAML to write")
+    idf.add_argument("--holdout", nargs="*", default=[], help="held-out bags (default: split the data)")
+    idf.add_argument("--config")
+    idf.add_argument("--effects")
+    idf.add_argument("--corner", default="fr", choices=("fr", "fl", "rr", "rl"))
+    idf.add_argument("--no-progress", action="store_true")
+    idf.set_defaults(handler=lambda a: cmd_identify(a.bags, a.out, a.holdout, a.config, a.effects, a.corner,
+                                                    not a.no_progress))
+    bt = sub.add_parser("blindtest", help="hidden effects on SYNTHETIC data: confusion, accuracy, false alarms")
+    bt.add_argument("--trials", type=int, default=20)
+    bt.add_argument("--seed", type=int, default=0)
+    bt.add_argument("--out", required=True)
+    bt.add_argument("--config")
+    bt.add_argument("--small", action="store_true", help="shorter recordings (the CI's)")
+    bt.add_argument("--no-progress", action="store_true")
+    bt.set_defaults(handler=lambda a: cmd_blindtest(a.trials, a.seed, a.out, a.config, a.small, not a.no_progress))

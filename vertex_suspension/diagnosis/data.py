@@ -1,0 +1,313 @@
+"""Data the diagnosis works on, and the adapters that build it.
+
+Two kinds of measurement (chapter 4):
+
+* :class:`SweepData` - quasi-static: the load-cell force against the swingarm angle over a
+  height sweep, with the velocity (its sign splits the hysteresis). The 100 Hz streams are
+  cleaned of the logger's spurious samples (the dissertation's offline rule) and averaged in
+  blocks of ``block`` seconds; ``sigma`` is the noise of one block mean, estimated from the
+  scatter inside the blocks.
+* :class:`ImpulseRun` - dynamic: the swingarm angle after one obstacle impulse, in a window
+  from shortly before the impulse (found in the data) to ``post`` seconds after it. The
+  actuator holds its length; ``theta0`` is the rest angle before the impulse.
+
+Adapters: :func:`from_recording` (a :class:`~vertex_suspension.synthetic.Recording`) and
+:func:`from_bag` (a rosbag2 bag with the rover's topics, read with ``rosbags``' AnyReader).
+Neither reads anything but the sensor streams: labels of injected effects that a synthetic
+bag may carry are never looked at.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..estimation.glitch import ENCODER_LSB, offline_filter
+
+SWINGARM_TOPIC = "/vertex/swingarm/joint_states"
+ACTUATOR_TOPIC = "/vertex/actuator/joint_states"
+LOAD_CELL_TOPIC = "/vertex/load_cell/{corner}"
+
+
+@dataclass
+class SweepData:
+    name: str
+    t: np.ndarray               #: block centre [s]
+    theta: np.ndarray           #: [rad]
+    theta_dot: np.ndarray       #: [rad/s]
+    force: np.ndarray           #: load cell, tension positive [N]
+    sigma: float                #: noise of one block mean [N]
+    corner: str = "fr"
+    synthetic: bool = False
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.t.size)
+
+
+@dataclass
+class ImpulseRun:
+    name: str
+    t: np.ndarray               #: [s] from the window start
+    theta: np.ndarray           #: [rad]
+    theta0: float               #: rest angle before the impulse [rad]
+    onset: float                #: impulse start found in the data [s from the window start]
+    sigma: float                #: angle noise [rad]
+    corner: str = "fr"
+    synthetic: bool = False
+    meta: dict[str, Any] = field(default_factory=dict)
+    load_cell: bool = False     #: the corner had the load cell in place of its SEE
+
+    @property
+    def n(self) -> int:
+        return int(self.t.size)
+
+
+@dataclass
+class Dataset:
+    sweeps: list[SweepData] = field(default_factory=list)
+    impulses: list[ImpulseRun] = field(default_factory=list)
+
+    @property
+    def synthetic(self) -> bool:
+        return any(s.synthetic for s in self.sweeps) or any(r.synthetic for r in self.impulses)
+
+    def __add__(self, other: "Dataset") -> "Dataset":
+        return Dataset(self.sweeps + other.sweeps, self.impulses + other.impulses)
+
+    def describe(self) -> str:
+        parts = [f"{len(self.sweeps)} sweep(s) ({sum(s.t[-1] - s.t[0] for s in self.sweeps):.0f} s)"
+                 if self.sweeps else "no sweep", f"{len(self.impulses)} impulse run(s)"]
+        return ", ".join(parts) + (" - SYNTHETIC" if self.synthetic else "")
+
+
+# ---------------------------------------------------------------------------------------------
+def clean_encoder(t: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop the logger's spurious samples (dissertation 4.1.3.1 rule, factor 3)."""
+    t = np.asarray(t, float)
+    theta = np.asarray(theta, float)
+    order = np.argsort(t, kind="stable")
+    t, theta = t[order], theta[order]
+    bad = offline_filter(theta)
+    return t[~bad], theta[~bad]
+
+
+def sweep_from_streams(name: str, t_enc, theta, t_lc, force, corner: str = "fr", synthetic: bool = False,
+                       block: float = 0.2, meta: dict | None = None) -> SweepData:
+    """Block-averaged load-cell force against the (cleaned) swingarm angle."""
+    te, th = clean_encoder(t_enc, theta)
+    t_lc = np.asarray(t_lc, float)
+    force = np.asarray(force, float)
+    ok = (t_lc >= te[0]) & (t_lc <= te[-1]) & np.isfinite(force)
+    t_lc, force = t_lc[ok], force[ok]
+    idx = np.floor((t_lc - t_lc[0]) / block).astype(int)
+    th_at = np.interp(t_lc, te, th)
+    nb = idx.max() + 1
+    cnt = np.bincount(idx, minlength=nb)
+    keep = cnt >= max(3, int(0.5 * block * 100))
+    tb, thb, wb, fb, sd = [], [], [], [], []
+    for b in np.nonzero(keep)[0]:
+        sel = idx == b
+        tt, aa, ff = t_lc[sel], th_at[sel], force[sel]
+        tc = tt - tt.mean()
+        slope = float(np.dot(tc, aa - aa.mean()) / max(np.dot(tc, tc), 1e-12))
+        tb.append(tt.mean())
+        thb.append(aa.mean())
+        wb.append(slope)
+        fb.append(ff.mean())
+        # within-block scatter of the force about a line (the force moves with the angle)
+        A = np.vstack([np.ones_like(tc), tc]).T
+        res = ff - A @ np.linalg.lstsq(A, ff, rcond=None)[0]
+        sd.append(np.sqrt(np.sum(res**2) / max(len(ff) - 2, 1)) / np.sqrt(len(ff)))
+    sigma = float(np.median(sd))
+    return SweepData(name, np.array(tb), np.array(thb), np.array(wb), np.array(fb), sigma, corner,
+                     synthetic, dict(meta or {}, block_s=block))
+
+
+def impulses_from_stream(name: str, t_enc, theta, corner: str = "fr", synthetic: bool = False,
+                         pre: float = 0.3, post: float = 2.5, meta: dict | None = None,
+                         load_cell: bool = False) -> list[ImpulseRun]:
+    """Every impulse in an encoder stream: onset where the angle leaves its rest level."""
+    te, th = clean_encoder(t_enc, theta)
+    runs: list[ImpulseRun] = []
+    start = te[0]
+    sigma = ENCODER_LSB / np.sqrt(12.0)
+    while True:
+        seg = te >= start
+        if seg.sum() < 50:
+            break
+        ts, xs = te[seg], th[seg]
+        rest_sel = ts < ts[0] + 0.5
+        rest = float(np.median(xs[rest_sel]))
+        thr = max(6.0 * ENCODER_LSB, 10.0 * sigma)
+        moved = np.nonzero(np.abs(xs - rest) > thr)[0]
+        if moved.size == 0:
+            break
+        i_on = moved[0]
+        t_on = ts[i_on]
+        # walk back to where the departure began (the last sample within one count of rest)
+        j = i_on
+        while j > 0 and abs(xs[j - 1] - rest) > ENCODER_LSB and ts[i_on] - ts[j - 1] < 0.1:
+            j -= 1
+        t_on = ts[max(j - 1, 0)]
+        if t_on - pre < ts[0] - 1e-9 or t_on + 1.0 > ts[-1]:
+            break
+        post_r = min(post, ts[-1] - t_on)
+        pre_sel = (ts >= t_on - 1.0) & (ts < t_on - 0.02)
+        theta0 = float(np.mean(xs[pre_sel])) if pre_sel.sum() >= 5 else rest
+        w = (te >= t_on - pre) & (te <= t_on + post_r)
+        t0 = t_on - pre
+        runs.append(ImpulseRun(f"{name}#{len(runs)}" if runs or False else name, te[w] - t0, th[w], theta0,
+                               pre, sigma, corner, synthetic, dict(meta or {}, window_start_s=float(t0)),
+                               load_cell))
+        start = t_on + post_r + 0.5
+    if len(runs) > 1:
+        for i, r in enumerate(runs):
+            r.name = f"{name}#{i}"
+    return runs
+
+
+def from_recording(rec, name: str | None = None, post: float = 2.5) -> Dataset:
+    """A :class:`~vertex_suspension.synthetic.Recording` (SYNTHETIC) as diagnosis data. Only the
+    sensor streams are used (never ``truth``)."""
+    syn = bool(rec.meta.get("synthetic", False))
+    name = name or str(rec.meta.get("scenario", "recording"))
+    meta = {"source": "synthetic recording", "description": rec.meta.get("description", "")}
+    if rec.load_cell_t is not None and len(rec.load_cell_t):
+        return Dataset([sweep_from_streams(name, rec.encoder_t, rec.encoder_theta, rec.load_cell_t,
+                                           rec.load_cell_force, rec.corner, syn, meta=meta)], [])
+    return Dataset([], impulses_from_stream(name, rec.encoder_t, rec.encoder_theta, rec.corner, syn,
+                                            post=post, meta=meta))
+
+
+# ---------------------------------------------------------------------------------------------
+# rosbag2 bags
+# ---------------------------------------------------------------------------------------------
+def _stamp(msg, log_ns: int) -> float:
+    st = getattr(getattr(msg, "header", None), "stamp", None)
+    if st is not None and (st.sec or st.nanosec):
+        return st.sec + st.nanosec * 1e-9
+    return log_ns * 1e-9
+
+
+def read_bag_streams(path: str | Path, corner: str = "fr") -> dict[str, np.ndarray]:
+    """The swingarm encoder, drive-reported actuator length and load cell of one corner."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    lc_topic = LOAD_CELL_TOPIC.format(corner=corner)
+    want = {SWINGARM_TOPIC, ACTUATOR_TOPIC, lc_topic}
+    out: dict[str, list] = {"enc_t": [], "enc_theta": [], "act_t": [], "act_d": [], "lc_t": [], "lc_f": []}
+    with AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        conns = [c for c in reader.connections if c.topic in want]
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            t = _stamp(msg, log_ns)
+            if conn.topic == lc_topic:
+                out["lc_t"].append(t)
+                out["lc_f"].append(float(msg.wrench.force.x))
+                continue
+            names = list(msg.name)
+            if corner not in names:
+                continue
+            i = names.index(corner)
+            key = ("enc_t", "enc_theta") if conn.topic == SWINGARM_TOPIC else ("act_t", "act_d")
+            if len(msg.position) > i:
+                out[key[0]].append(t)
+                out[key[1]].append(float(msg.position[i]))
+    return {k: np.asarray(v, float) for k, v in out.items()}
+
+
+def from_bag(path: str | Path, corner: str = "fr", post: float = 2.5, synthetic: bool | None = None) -> Dataset:
+    """Diagnosis data from a rosbag2 bag: a sweep when the corner's load cell is logged,
+    otherwise the impulse runs found in the swingarm angle. ``synthetic`` marks the data
+    (default: read from the bag's ``custom_data['synthetic']`` flag only)."""
+    s = read_bag_streams(path, corner)
+    if s["enc_t"].size == 0:
+        raise ValueError(f"{path}: no {SWINGARM_TOPIC} samples for corner {corner!r}")
+    if synthetic is None:
+        synthetic = _bag_synthetic_flag(path)
+    name = Path(path).name
+    meta = {"source": str(Path(path).name)}
+    if s["lc_t"].size and is_sweep(s["enc_t"], s["enc_theta"]):
+        return Dataset([sweep_from_streams(name, s["enc_t"], s["enc_theta"], s["lc_t"], s["lc_f"], corner,
+                                           synthetic, meta=meta)], [])
+    return Dataset([], impulses_from_stream(name, s["enc_t"], s["enc_theta"], corner, synthetic, post=post,
+                                            meta=meta, load_cell=bool(s["lc_t"].size)))
+
+
+def is_sweep(t, theta) -> bool:
+    """A height sweep: the (cleaned) angle travels more than 10 deg, slowly (the median
+    angular rate under 10 deg/s); otherwise the recording holds impulse runs."""
+    te, th = clean_encoder(t, theta)
+    if te.size < 20 or np.ptp(th) < np.radians(10.0):
+        return False
+    rate = np.abs(np.diff(th) / np.maximum(np.diff(te), 1e-3))
+    return bool(np.median(rate) < np.radians(10.0))
+
+
+def _bag_synthetic_flag(path: str | Path) -> bool:
+    import yaml
+    p = Path(path)
+    meta = p / "metadata.yaml" if p.is_dir() else p.parent / "metadata.yaml"
+    try:
+        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
+        return str((info.get("custom_data") or {}).get("synthetic", "")).lower() == "true"
+    except Exception:  # noqa: BLE001 - no metadata: unknown, treat as not synthetic
+        return False
+
+
+def load(paths: Sequence[str | Path], corner: str = "fr") -> Dataset:
+    ds = Dataset()
+    for p in paths:
+        ds = ds + from_bag(p, corner)
+    return ds
+
+
+def write_bag(rec, path: str | Path, description: str = "") -> Path:
+    """Write a SYNTHETIC recording as a small rosbag2 bag with the rover's topics (the bag's
+    custom_data says it is synthetic). Used by the tests and the blind test's bag output."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    JointState = ts.types["sensor_msgs/msg/JointState"]
+    Wrench = ts.types["geometry_msgs/msg/WrenchStamped"]
+    Header = ts.types["std_msgs/msg/Header"]
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    Vec = ts.types["geometry_msgs/msg/Vector3"]
+    W = ts.types["geometry_msgs/msg/Wrench"]
+    path = Path(path)
+    events = []
+    corner = rec.corner
+
+    def hdr(t: float):
+        sec = int(np.floor(t))
+        return Header(stamp=Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000), frame_id=corner)
+
+    for t, x, v in zip(rec.encoder_t, rec.encoder_theta, rec.encoder_velocity):
+        events.append((t, SWINGARM_TOPIC, "sensor_msgs/msg/JointState",
+                       JointState(header=hdr(t), name=[corner], position=np.array([x]), velocity=np.array([v]),
+                                  effort=np.array([], float))))
+    for t, d, v in zip(rec.actuator_t, rec.actuator_d, rec.actuator_velocity):
+        events.append((t, ACTUATOR_TOPIC, "sensor_msgs/msg/JointState",
+                       JointState(header=hdr(t), name=[corner], position=np.array([d]), velocity=np.array([v]),
+                                  effort=np.array([], float))))
+    if rec.load_cell_t is not None:
+        for t, f in zip(rec.load_cell_t, rec.load_cell_force):
+            events.append((t, LOAD_CELL_TOPIC.format(corner=corner), "geometry_msgs/msg/WrenchStamped",
+                           Wrench(header=hdr(t), wrench=W(force=Vec(x=float(f), y=0.0, z=0.0),
+                                                          torque=Vec(x=0.0, y=0.0, z=0.0)))))
+    events.sort(key=lambda e: e[0])
+    with Writer(path, version=8) as w:
+        w.set_custom_data("synthetic", "true")
+        w.set_custom_data("description", description or "SYNTHETIC recording (vertex_suspension.synthetic)")
+        conns = {}
+        for t, topic, mt, msg in events:
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, mt, typestore=ts)
+            w.write(conns[topic], int(round(t * 1e9)) + 1, ts.serialize_cdr(msg, mt))
+    return path

@@ -1,0 +1,359 @@
+"""The diagnosis: baseline, candidate fits, held-out scores, forward selection, uncertainty.
+
+Steps (see docs/diagnosis.md):
+
+1. **Baseline.** The nominal model with only the excitation of each impulse run fitted
+   (impulse, duration, onset), on the training and the held-out data.
+2. **Candidates.** Every candidate is started from a bounded *linear* least-squares solution
+   (one batched Jacobian of all candidates at the null) and from a random start, then fitted
+   by bounded Levenberg-Marquardt on the training data, all candidates in lockstep.
+3. **Held-out score.** With the candidate's parameters frozen, only the per-run excitation
+   (and event parameters) are re-fitted on the held-out data. The score is a held-out BIC
+   gain: ``sum_b f_b (chi2_0,b - chi2_c,b) - k ln N_eff`` where ``f_b`` is the share of
+   effectively independent residual samples in block b (AR(1)), so smooth, correlated
+   misfit counts for less than white noise; ``k`` counts the candidate's parameters.
+4. **Forward selection.** The best candidate is taken if its score exceeds ``THRESHOLD``
+   (10: "very strong" evidence on the Kass-Raftery scale); further candidates are added while
+   the held-out score of the addition exceeds it too. No candidate above it: "no significant
+   gap".
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from .. import units as u
+from ..params import CornerParams
+from .candidates import CANDIDATES
+from .data import Dataset
+from .fit import FitState, ar1_factor, covariance, eval_with_jacobian, linear_starts, lockstep_lm
+from .model import Evaluator, Problem, Spec
+
+THRESHOLD = 25.0          #: held-out BIC gain that counts as a significant improvement
+MIN_SHARE = 0.25          #: an added effect must remove this share of the remaining held-out misfit
+MAX_SELECTED = 3
+REMAINING_GAP = 0.5       #: no further effect is sought once the held-out gap is below this
+ROUGH_STARTS = 1          #: random starts (besides the grid's, for candidates that declare
+                          #: ``rough = True``)
+
+
+def library(effects: Sequence[str] | None = None, plugins: Sequence[type] = ()) -> dict[str, Spec]:
+    names = list(effects) if effects else list(CANDIDATES)
+    unknown = [n for n in names if n not in CANDIDATES]
+    if unknown:
+        raise KeyError(f"unknown effect(s) {unknown}; known: {', '.join(CANDIDATES)}")
+    lib = {n: Spec.of(n, CANDIDATES[n]) for n in names}
+    for cls in plugins:
+        lib[f"plugin:{cls.__name__}"] = Spec.of(f"plugin:{cls.__name__}", cls, plugin=True)
+    return lib
+
+
+def _initial_nuisance(ev: Evaluator) -> np.ndarray:
+    out = []
+    for r in ev.data.impulses:
+        after = (r.t > r.onset) & (r.t < r.onset + 0.5)
+        amp = float(np.max(np.abs(r.theta[after] - r.theta0))) if after.any() else 0.02
+        out.append((max(amp * 2800.0, 10.0), 0.08, r.onset, 0.0))
+    return np.array(out).reshape(-1)
+
+
+def _gap(blocks: Sequence[np.ndarray]) -> float:
+    """RMS of the standardised residual in excess of the noise (noise units)."""
+    z = np.concatenate(blocks)
+    return float(np.sqrt(max(np.mean(z**2) - 1.0, 0.0)))
+
+
+def chi2_blocks(blocks: Sequence[np.ndarray]) -> np.ndarray:
+    return np.array([float(np.dot(b, b)) for b in blocks])
+
+
+def bic_gain(blocks0: Sequence[np.ndarray], blocks1: Sequence[np.ndarray], k: int) -> tuple[float, float]:
+    """Held-out BIC gain of blocks1 over blocks0 with k extra parameters, and N_eff."""
+    f = np.array([ar1_factor(b) for b in blocks1])
+    n = np.array([b.size for b in blocks1])
+    n_eff = float(max(np.sum(f * n), 2.0))
+    d = float(np.sum(f * (chi2_blocks(blocks0) - chi2_blocks(blocks1))))
+    return d - k * np.log(n_eff), n_eff
+
+
+@dataclass
+class Fit:
+    key: tuple[str, ...]
+    train: FitState
+    holdout: FitState | None = None
+    score: float = -np.inf
+    n_eff: float = 0.0
+    k: int = 0
+    cov: np.ndarray | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Diagnosis:
+    params: CornerParams
+    lib: dict[str, Spec]
+    ev_train: Evaluator
+    ev_hold: Evaluator
+    base_train: FitState
+    base_hold: FitState
+    singles: dict[str, Fit]
+    ranking: list[str]
+    selected: list[str]
+    final: Fit | None
+    rounds: list[dict]
+    timing: dict[str, float]
+
+    @property
+    def significant(self) -> bool:
+        return bool(self.selected)
+
+
+def _progress(total: int, enabled: bool):
+    try:
+        from tqdm import tqdm
+    except ImportError:       # pragma: no cover
+        tqdm = None
+    if not enabled or tqdm is None:
+        class _N:
+            def update(self, n=1): pass
+            def set_description(self, s): pass
+            def close(self): pass
+        return _N()
+    return tqdm(total=total, desc="diagnose", unit="step", leave=False)
+
+
+def _grid_starts(ev: Evaluator, pr: Problem, x0: np.ndarray, ev_cols: np.ndarray, n: int = 3) -> list[np.ndarray]:
+    """Starts for a rough loss from a coarse grid (one batched evaluation): each global
+    parameter over 7 levels of its range (up to two globals), the event parameters at three
+    common levels; the best point at each level of the first global is kept."""
+    from itertools import product
+    from .model import Item
+    g = np.nonzero(pr.kind == -1)[0][:2]
+    levels = [pr.lo[i] + (pr.hi[i] - pr.lo[i]) * np.array([0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75]) for i in g]
+    evl = [0.5, 0.0, -0.5]
+    xs = []
+    for combo in product(*levels):
+        for e in evl:
+            x = x0.copy()
+            x[g] = combo
+            x[ev_cols] = pr.lo[ev_cols] + (pr.hi[ev_cols] - pr.lo[ev_cols]) * (0.5 + 0.5 * e)
+            xs.append(np.clip(x, pr.lo, pr.hi))
+    parts = ev.evaluate([Item(pr, x, True, list(range(ev.R))) for x in xs])
+    from .fit import assemble
+    costs = [float(np.sum(np.concatenate(assemble(ev, q)) ** 2)) for q in parts]
+    costs = np.array([c if np.isfinite(c) else np.inf for c in costs])
+    # the best point at each level of the first global parameter: the starting cost says little
+    # while the excitation is still the nominal model's, so keep the spread of levels
+    first = np.array([x[g[0]] for x in xs])
+    out = []
+    for lv in np.unique(first):
+        sel = np.nonzero(first == lv)[0]
+        out.append(xs[sel[np.argmin(costs[sel])]])
+    return out
+
+
+def _fit_nuisance(ev: Evaluator, problems_x: list[tuple[Problem, np.ndarray]], global_free: bool,
+                  bar, max_iter: int = 12) -> list[FitState]:
+    states = []
+    for pr, x in problems_x:
+        free = np.ones(pr.lo.size, bool) if global_free else (pr.kind >= 0)
+        states.append(FitState(pr, np.clip(x, pr.lo, pr.hi), free))
+    return lockstep_lm(ev, states, max_iter=max_iter, progress=bar.update)
+
+
+def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequence[str] | None = None,
+             plugins: Sequence[type] = (), progress: bool = True, seed: int = 0,
+             max_iter: int = 10) -> Diagnosis:
+    t_start = time.perf_counter()
+    timing: dict[str, float] = {}
+    if not train.sweeps and not train.impulses:
+        raise ValueError("no training data")
+    if not holdout.sweeps and not holdout.impulses:
+        raise ValueError("no held-out data")
+    lib = library(effects, plugins)
+    rng = np.random.default_rng(seed)
+    bar = _progress(32 + 2 * max_iter + 10 + 2 * (max_iter + 6), progress)
+    ev_t = Evaluator(p, train, lib)
+    ev_h = Evaluator(p, holdout, lib)
+    # 1. baseline -------------------------------------------------------------------------
+    bar.set_description("baseline")
+    pt0, ph0 = ev_t.problem([]), ev_h.problem([])
+    xt0 = pt0.with_nuisance(pt0.null, _initial_nuisance(ev_t))
+    xh0 = ph0.with_nuisance(ph0.null, _initial_nuisance(ev_h))
+    base_t, = _fit_nuisance(ev_t, [(pt0, xt0)], True, bar, 6)
+    base_h, = _fit_nuisance(ev_h, [(ph0, xh0)], True, bar, 6)
+    if ev_t.despike(base_t.blocks) + ev_h.despike(base_h.blocks):
+        pass
+    base_t, = _fit_nuisance(ev_t, [(pt0, base_t.x)], True, bar, 10)
+    base_h, = _fit_nuisance(ev_h, [(ph0, base_h.x)], True, bar, 10)
+    timing["baseline_s"] = time.perf_counter() - t_start
+    # 2. linear screening at the null, then the nonlinear fits ------------------------------
+    bar.set_description("screening")
+    names = list(lib)
+    union = ev_t.problem(names)
+    xu = union.with_nuisance(union.null, pt0.nuisance(base_t.x))
+    ust = FitState(union, xu, np.ones(union.lo.size, bool))
+    (blocks0, J), = eval_with_jacobian(ev_t, [ust], [xu], [True])
+    singles_p = [ev_t.problem([n]) for n in names]
+    starts = linear_starts(ev_t, union, xu, blocks0, J, singles_p)
+    states, owners = [], []
+    for n, pr, x_lin in zip(names, singles_p, starts):
+        states.append(FitState(pr, x_lin, np.ones(pr.lo.size, bool)))
+        owners.append(n)
+        g = pr.kind == -1
+        ev_cols = np.array([not nm.startswith("run") and pr.kind[i] >= 0 for i, nm in enumerate(pr.names)])
+        rough = bool(getattr(lib[n].cls, "rough", False))
+        if rough and g.any():
+            x_base = pr.with_nuisance(pr.null, pt0.nuisance(base_t.x))
+            for xg in _grid_starts(ev_t, pr, x_base, ev_cols):
+                states.append(FitState(pr, xg, np.ones(pr.lo.size, bool)))
+                owners.append(n)
+        n_starts = ROUGH_STARTS if rough else 1
+        for _ in range(n_starts if g.any() else 0):
+            xr = x_lin.copy()
+            span = pr.hi - pr.lo
+            xr[g] = pr.lo[g] + span[g] * rng.uniform(0.1, 0.5, g.sum())
+            xr[ev_cols] = pr.lo[ev_cols] + span[ev_cols] * rng.uniform(0.2, 0.8, ev_cols.sum())
+            states.append(FitState(pr, xr, np.ones(pr.lo.size, bool)))
+            owners.append(n)
+    timing["screening_s"] = time.perf_counter() - t_start
+    bar.set_description("fitting candidates")
+    lockstep_lm(ev_t, states, max_iter=max_iter, progress=bar.update)
+    best: dict[str, FitState] = {}
+    for n, st in zip(owners, states):
+        if n not in best or st.cost < best[n].cost:
+            best[n] = st
+    timing["fit_s"] = time.perf_counter() - t_start
+    # 3. held-out ---------------------------------------------------------------------------
+    bar.set_description("held-out scoring")
+    singles = {n: Fit((n,), best[n]) for n in names}
+    base_h = _holdout(ev_t, ev_h, base_h, list(singles.values()), bar)
+    for f in singles.values():
+        f.cov = covariance(f.train)
+    ranking = sorted(names, key=lambda n: -singles[n].score)
+    timing["holdout_s"] = time.perf_counter() - t_start
+    # 4. forward selection ------------------------------------------------------------------
+    bar.set_description("forward selection")
+    selected: list[str] = []
+    rounds: list[dict] = []
+    current: Fit | None = None
+    if singles[ranking[0]].score > THRESHOLD:
+        selected = [ranking[0]]
+        current = singles[ranking[0]]
+        rounds.append({"added": ranking[0], "score": current.score})
+    while current is not None and len(selected) < MAX_SELECTED:
+        if _gap(current.holdout.blocks) < REMAINING_GAP:
+            rounds.append({"stopped": "the remaining held-out gap is within the noise",
+                           "gap": _gap(current.holdout.blocks)})
+            break
+        cands = [n for n in ranking if n not in selected and singles[n].score > 0][:4]
+        if not cands:
+            break
+        combos = []
+        for n in cands:
+            key = tuple(selected + [n])
+            pr = ev_t.problem(key)
+            x = pr.null.copy()
+            for sub in (current, singles[n]):
+                for i, nm in enumerate(sub.train.problem.names):
+                    if nm in pr.names and not nm.startswith("run"):
+                        x[pr.names.index(nm)] = sub.train.x[i]
+            x = pr.with_nuisance(x, current.train.problem.nuisance(current.train.x))
+            combos.append(Fit(key, FitState(pr, x, np.ones(pr.lo.size, bool))))
+        lockstep_lm(ev_t, [c.train for c in combos], max_iter=max(4, max_iter - 4), progress=bar.update)
+        ref = _holdout(ev_t, ev_h, current.holdout, combos, bar, reference=current)
+        if ref is not current.holdout:
+            current.holdout = ref
+        top = max(combos, key=lambda c: c.score)
+        share = 1.0 - top.holdout.cost / max(current.holdout.cost, 1e-300)
+        ok = top.score > THRESHOLD and share >= MIN_SHARE
+        rounds.append({"tried": [c.key[-1] for c in combos], "scores": [float(c.score) for c in combos],
+                       "added": top.key[-1] if ok else None, "score": float(top.score),
+                       "share_of_remaining_misfit": float(share)})
+        if not ok:
+            break
+        top.cov = covariance(top.train)
+        selected.append(top.key[-1])
+        current = top
+    if current is not None and current.cov is None:
+        current.cov = covariance(current.train)
+    bar.close()
+    timing["total_s"] = time.perf_counter() - t_start
+    d = Diagnosis(p, lib, ev_t, ev_h, base_t, base_h, singles, ranking, selected, current, rounds, timing)
+    _warnings(d)
+    return d
+
+
+def _holdout(ev_t: Evaluator, ev_h: Evaluator, base_h: FitState, fits: list[Fit], bar,
+             reference: Fit | None = None) -> FitState:
+    """Freeze each fit's globals, re-fit the held-out excitation (and event parameters). The
+    reference (the nominal model, or the current selection) is re-fitted in the same call with
+    the same iterations, so every score compares equally converged excitations. Returns the
+    re-fitted reference state."""
+    ref_state = reference.holdout if reference is not None and reference.holdout is not None else base_h
+    pairs = []
+    for f in fits:
+        ph = ev_h.problem(f.key)
+        x = ph.null.copy()
+        for i, nm in enumerate(f.train.problem.names):
+            if f.train.problem.kind[i] == -1:
+                x[ph.names.index(nm)] = f.train.x[i]
+        x = ph.with_nuisance(x, ref_state.problem.nuisance(ref_state.x))
+        rp = ref_state.problem
+        for i, nm in enumerate(rp.names):
+            if nm in ph.names and rp.kind[i] >= 0 and not nm.startswith("run"):
+                x[ph.names.index(nm)] = ref_state.x[i]
+        pairs.append((ph, x))
+    pairs.append((ref_state.problem, ref_state.x.copy()))
+    states = _fit_nuisance(ev_h, pairs, False, bar, 10)
+    ref = states[-1]
+    if ref.cost > ref_state.cost:
+        ref = ref_state
+    k_ref = reference.k if reference is not None else 0
+    for f, st in zip(fits, states[:-1]):
+        f.holdout = st
+        k = sum(len(s.params) for s in f.train.problem.specs) + ev_h.R * sum(len(s.events) for s in f.train.problem.specs)
+        f.k = k
+        f.score, f.n_eff = bic_gain(ref.blocks, st.blocks, k - k_ref)
+    return ref
+
+
+# ---------------------------------------------------------------------------------------------
+def _warnings(d: Diagnosis) -> None:
+    """Identifiability: at a bound, ill-conditioned, confounded with another candidate."""
+    r0 = np.concatenate(d.base_train.blocks)
+    effect_vec = {}
+    for n, f in d.singles.items():
+        effect_vec[n] = np.concatenate(f.train.blocks) - r0
+    extra = [("final", d.final)] if d.final is not None and all(d.final is not f for f in d.singles.values()) else []
+    for n, f in list(d.singles.items()) + extra:
+        pr, x = f.train.problem, f.train.x
+        g = np.nonzero(pr.kind == -1)[0]
+        span = pr.hi - pr.lo
+        for i in g:
+            if x[i] - pr.lo[i] < 1e-3 * span[i] and pr.null[i] != pr.lo[i] or pr.hi[i] - x[i] < 1e-3 * span[i]:
+                f.warnings.append(f"{pr.names[i]} at its bound")
+        if f.cov is not None and g.size > 1:
+            c = f.cov[np.ix_(g, g)]
+            sd = np.sqrt(np.abs(np.diag(c)))
+            if np.all(np.isfinite(sd)) and np.all(sd > 0):
+                corr = c / np.outer(sd, sd)
+                for a in range(g.size):
+                    for b in range(a + 1, g.size):
+                        if abs(corr[a, b]) > 0.98:
+                            f.warnings.append(f"ill-conditioned: {pr.names[g[a]]} and {pr.names[g[b]]} "
+                                              f"correlated {corr[a, b]:+.3f}")
+    top = [n for n in d.ranking if d.singles[n].score > 0][:5]
+    for i, a in enumerate(top):
+        for b in top[i + 1:]:
+            va, vb = effect_vec[a], effect_vec[b]
+            den = np.linalg.norm(va) * np.linalg.norm(vb)
+            if den > 0:
+                cos = float(np.dot(va, vb) / den)
+                if cos > 0.9:
+                    msg = f"confounded with {b} on the training data (effect vectors cos {cos:.3f})"
+                    d.singles[a].warnings.append(msg)
+                    d.singles[b].warnings.append(f"confounded with {a} on the training data (cos {cos:.3f})")

@@ -1,0 +1,216 @@
+"""Bounded least squares for many problems at once (lockstep Levenberg-Marquardt).
+
+Each problem (a candidate combination on one dataset) has its own parameter vector, bounds,
+damping factor and acceptance; all problems' trial points and finite-difference Jacobians are
+evaluated together in one batched call of :class:`~.model.Evaluator` per iteration. Bounds are
+kept by projection with an active-set re-solve. The Jacobian is block-sparse: a parameter of
+one impulse run (its excitation, or an event parameter) only needs that run simulated.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from .model import Evaluator, Item, Problem
+
+
+def assemble(ev: Evaluator, parts: dict, base: list[np.ndarray] | None = None) -> list[np.ndarray]:
+    """Residual blocks [sweeps..., runs...] of one item; missing blocks from ``base``."""
+    blocks: list[np.ndarray] = []
+    i = 0
+    qs = parts.get("qs")
+    for s in ev.data.sweeps:
+        if qs is not None:
+            blocks.append(qs[i:i + s.n])
+        else:
+            blocks.append(base[len(blocks)] if base is not None else np.zeros(s.n))
+        i += s.n
+    ns = len(ev.data.sweeps)
+    for r, run in enumerate(ev.data.impulses):
+        if r in parts["runs"]:
+            blocks.append(parts["runs"][r])
+        else:
+            blocks.append(base[ns + r] if base is not None else np.zeros(run.n))
+    return blocks
+
+
+@dataclass
+class FitState:
+    problem: Problem
+    x: np.ndarray
+    free: np.ndarray                       #: bool mask of the fitted parameters
+    blocks: list[np.ndarray] = field(default_factory=list)
+    J: np.ndarray | None = None
+    lam: float = 1e-2
+    cost: float = np.inf
+    done: bool = False
+    iterations: int = 0
+
+    @property
+    def r(self) -> np.ndarray:
+        return np.concatenate(self.blocks) if self.blocks else np.zeros(0)
+
+
+def _steps(problem: Problem, x: np.ndarray, free: np.ndarray) -> np.ndarray:
+    h = 1e-4 * (problem.hi - problem.lo)
+    return np.where(x + h > problem.hi, -h, h) * free
+
+
+def eval_with_jacobian(ev: Evaluator, states: Sequence[FitState], xs: Sequence[np.ndarray],
+                       need_jac: Sequence[bool]) -> list[tuple[list[np.ndarray], np.ndarray | None]]:
+    items: list[Item] = []
+    index: list[tuple[int, int]] = []
+    allruns = list(range(ev.R))
+    for s_i, (st, x, nj) in enumerate(zip(states, xs, need_jac)):
+        items.append(Item(st.problem, x, True, allruns))
+        index.append((s_i, -1))
+        if nj:
+            h = _steps(st.problem, x, st.free)
+            for j in np.nonzero(st.free)[0]:
+                xj = x.copy()
+                xj[j] += h[j]
+                k = st.problem.kind[j]
+                items.append(Item(st.problem, xj, bool(k == -1), allruns if k == -1 else [int(k)]))
+                index.append((s_i, int(j)))
+    parts = ev.evaluate(items)
+    out: list[list] = [[None, None] for _ in states]
+    for (s_i, j), pr in zip(index, parts):
+        if j == -1:
+            out[s_i][0] = assemble(ev, pr)
+    for s_i, (st, x, nj) in enumerate(zip(states, xs, need_jac)):
+        if nj:
+            out[s_i][1] = np.zeros((sum(b.size for b in out[s_i][0]), st.problem.lo.size))
+    for (s_i, j), pr in zip(index, parts):
+        if j >= 0:
+            st, x = states[s_i], xs[s_i]
+            base = out[s_i][0]
+            h = _steps(st.problem, x, st.free)[j]
+            col = np.concatenate(assemble(ev, pr, base)) - np.concatenate(base)
+            out[s_i][1][:, j] = col / h
+    return [(a, b) for a, b in out]
+
+
+def _cost(blocks: list[np.ndarray]) -> float:
+    r = np.concatenate(blocks) if blocks else np.zeros(0)
+    return float(np.dot(r, r)) if np.all(np.isfinite(r)) else np.inf
+
+
+def _step(st: FitState) -> np.ndarray:
+    p, x, J, r = st.problem, st.x, st.J, st.r
+    F = np.nonzero(st.free)[0]
+    fixed = np.zeros(p.lo.size, bool)
+    for _ in range(3):
+        idx = np.array([j for j in F if not fixed[j]], int)
+        delta = np.zeros_like(x)
+        if idx.size == 0:
+            return x
+        Jf = J[:, idx]
+        A = Jf.T @ Jf
+        g = Jf.T @ r
+        dA = np.diag(A).copy()
+        dA[dA <= 0] = 1.0
+        try:
+            delta[idx] = np.linalg.solve(A + st.lam * np.diag(dA) + 1e-12 * np.eye(idx.size), -g)
+        except np.linalg.LinAlgError:
+            delta[idx] = -g / (dA * (1 + st.lam))
+        xn = x + delta
+        hit = ((xn < p.lo) | (xn > p.hi)) & ~fixed & st.free
+        if not hit.any():
+            return np.clip(xn, p.lo, p.hi)
+        fixed |= hit & (((x <= p.lo + 1e-12) & (delta < 0)) | ((x >= p.hi - 1e-12) & (delta > 0)))
+        if not (hit & ~fixed).any():
+            continue
+        return np.clip(xn, p.lo, p.hi)
+    return np.clip(x + delta, p.lo, p.hi)
+
+
+def lockstep_lm(ev: Evaluator, states: list[FitState], max_iter: int = 12, rtol: float = 3e-4,
+                progress: Callable[[], None] | None = None) -> list[FitState]:
+    """Fit every state's free parameters (in place)."""
+    if not states:
+        return states
+    first = eval_with_jacobian(ev, states, [s.x for s in states], [True] * len(states))
+    for st, (blocks, J) in zip(states, first):
+        st.blocks, st.J, st.cost = blocks, J, _cost(blocks)
+        if not np.isfinite(st.cost):
+            st.done = True
+    for _ in range(max_iter):
+        active = [s for s in states if not s.done]
+        if not active:
+            break
+        trial = [_step(s) for s in active]
+        res = eval_with_jacobian(ev, active, trial, [True] * len(active))
+        for st, xt, (blocks, J) in zip(active, trial, res):
+            st.iterations += 1
+            c = _cost(blocks)
+            if c < st.cost:
+                gain = (st.cost - c) / max(st.cost, 1e-300)
+                st.x, st.blocks, st.J, st.cost = xt, blocks, J, c
+                st.lam = max(st.lam / 3.0, 1e-7)
+                if gain < rtol:
+                    st.done = True
+            else:
+                st.lam *= 8.0
+                if st.lam > 1e6:
+                    st.done = True
+        if progress:
+            progress()
+    return states
+
+
+def linear_starts(ev: Evaluator, union: Problem, x0: np.ndarray, blocks0: list[np.ndarray], J: np.ndarray,
+                  problems: Sequence[Problem]) -> list[np.ndarray]:
+    """Start of each single-candidate problem from the union's Jacobian at the null (bounded
+    linear least squares over the candidate's and the nuisance columns)."""
+    r0 = np.concatenate(blocks0)
+    starts = []
+    for pr in problems:
+        cols = [union.names.index(n) for n in pr.names]
+        A = J[:, cols]
+        xc = x0[cols]
+        lo, hi = pr.lo - xc, pr.hi - xc
+        lo = np.minimum(lo, -1e-12)
+        hi = np.maximum(hi, 1e-12)
+        scale = np.maximum(np.linalg.norm(A, axis=0), 1e-12)
+        sol = lsq_linear(A / scale, -r0, bounds=(lo * scale, hi * scale), method="bvls", max_iter=200)
+        starts.append(np.clip(xc + sol.x / scale, pr.lo, pr.hi))
+    return starts
+
+
+def ar1_factor(r: np.ndarray) -> float:
+    """(1 - rho) / (1 + rho) for the lag-1 autocorrelation rho: the share of samples that are
+    effectively independent (AR(1) approximation), in [0.005, 1]."""
+    r = np.asarray(r, float)
+    if r.size < 4 or not np.all(np.isfinite(r)):
+        return 1.0
+    a = r - r.mean()
+    den = float(np.dot(a, a))
+    if den <= 0:
+        return 1.0
+    rho = float(np.dot(a[1:], a[:-1]) / den)
+    rho = min(max(rho, 0.0), 0.99)
+    return max((1 - rho) / (1 + rho), 0.005)
+
+
+def covariance(st: FitState) -> np.ndarray:
+    """Parameter covariance from the Jacobian, inflated by the residual variance and its
+    correlation (fewer effectively independent samples)."""
+    n = st.problem.lo.size
+    cov = np.full((n, n), np.nan)
+    F = np.nonzero(st.free)[0]
+    if st.J is None or F.size == 0:
+        return cov
+    r = st.r
+    m = r.size
+    J = st.J[:, F]
+    f = np.mean([ar1_factor(b) for b in st.blocks])
+    s2 = max(float(np.dot(r, r)) / max(m - F.size, 1), 1.0) / f
+    try:
+        c = np.linalg.pinv(J.T @ J) * s2
+    except np.linalg.LinAlgError:
+        return cov
+    cov[np.ix_(F, F)] = c
+    return cov

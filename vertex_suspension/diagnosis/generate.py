@@ -1,0 +1,144 @@
+"""SYNTHETIC training and held-out data: the simulated "real" rover, with effects injected.
+
+A *protocol* says what the rover does: a chapter 2/4 height sweep with the load cell fitted
+(quasi-static) and obstacle impulses at several chassis heights with the SEE fitted
+(dynamic). Each impulse is a torque pulse with 10 ms edges (magnitude and duration drawn per
+run, as the chapter's unrecorded driving speeds). Rovers with a stateful friction effect start
+each impulse run *stuck*: positioned by the actuator and held by friction off the equilibrium.
+Everything here is simulated (``synthetic = True`` on every record); nothing is measured.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..dynamics import CornerModel, Inputs, Trajectory, simulate, stateful_elements
+from ..params import CornerParams
+from ..statics import equilibrium
+from ..synthetic import Recording, Scenario, SensorModel, record, sweep_scenario
+from . import injected
+from .data import Dataset, from_recording
+
+EDGE = 0.01   #: s, rise and fall of the impulse torque
+
+
+def pulse(magnitude, duration, t0, edge: float = EDGE):
+    """Torque pulse with linear edges (vectorised over arrays of parameters)."""
+    magnitude, duration, t0 = (np.asarray(a, float) for a in (magnitude, duration, t0))
+
+    def f(t: float):
+        a = np.clip((t - t0) / edge + 0.5, 0.0, 1.0)
+        b = np.clip((t - t0 - duration) / edge + 0.5, 0.0, 1.0)
+        return magnitude * (a - b)
+    return f
+
+
+@dataclass
+class Protocol:
+    sweep_cycles: float = 1.0
+    sweep_period: float = 60.0
+    sweep_range_deg: tuple[float, float] = (-10.63, 35.90)
+    impulse_angles_deg: Sequence[float] = (-2.0, 9.5, 22.0)
+    magnitude_range: tuple[float, float] = (2200.0, 3800.0)     #: N m
+    duration_range: tuple[float, float] = (0.06, 0.11)          #: s
+    pre: float = 1.0                                            #: s at rest before the impulse
+    post: float = 2.8                                           #: s recorded after it
+
+
+TRAIN = Protocol()
+HOLDOUT = Protocol(sweep_period=50.0, impulse_angles_deg=(3.0, 15.0, 28.0))
+#: shorter recordings for the CI's tests
+SMALL_TRAIN = Protocol(sweep_period=40.0, impulse_angles_deg=(9.5, 22.0), post=1.8)
+SMALL_HOLDOUT = Protocol(sweep_period=34.0, impulse_angles_deg=(3.0, 15.0), post=1.8)
+#: the benchmark's: a 300 s sweep (5 cycles) and six impulse runs
+BENCH_TRAIN = Protocol(sweep_cycles=5.0, impulse_angles_deg=(-2.0, 4.0, 9.5, 15.0, 22.0, 28.0))
+BENCH_HOLDOUT = Protocol(sweep_cycles=2.0, sweep_period=50.0, impulse_angles_deg=(1.0, 12.0, 25.0))
+
+
+def rover(p: CornerParams, effect: tuple[str, Mapping[str, float]] | None, load_cell: bool,
+          plugins: Sequence[Any] = ()) -> CornerModel:
+    """The simulated rover's corner: the nominal model plus the injected effect (if any)."""
+    pc = p.replace(load_cell=load_cell)
+    extra = [injected.make(effect[0], effect[1], pc)] if effect else []
+    extra += [cls(pc, **kw) for cls, kw in plugins]
+    return CornerModel(pc, extra=extra)
+
+
+def _static_stiffness(model: CornerModel, theta: float, d: float) -> float:
+    e = 1e-5
+    q = [float(model.generalized_force(model.snapshot(np.array(theta + s), 0.0, d, 0.0))) for s in (e, -e)]
+    return -(q[0] - q[1]) / (2 * e)
+
+
+def _capacity(model: CornerModel) -> float:
+    cap = np.inf
+    for e in stateful_elements(model):
+        if isinstance(e, injected.DahlFriction):
+            cap = min(cap, e.level_up, e.level_down)
+        elif isinstance(e, injected.ResetIntegratorStiction):
+            cap = min(cap, e.breakaway)
+    return float(cap)
+
+
+def simulate_impulses(model: CornerModel, angles_deg: Sequence[float], magnitudes, durations,
+                      rng: np.random.Generator, pre: float = 1.0, post: float = 2.8) -> tuple[Trajectory, dict]:
+    """All impulse runs of a protocol in one batched integration."""
+    g = model.geometry
+    d = np.array([float(g.actuator_length(np.radians(a), 0.0)[0]) for a in angles_deg])
+    th_eq = np.array([equilibrium(model, di) for di in d])
+    th0 = th_eq.copy()
+    stateful = stateful_elements(model)
+    if stateful:
+        cap = _capacity(model)
+        k = np.array([_static_stiffness(model, t, di) for t, di in zip(th_eq, d)])
+        offset = rng.uniform(-0.8, 0.8, d.size) * cap / k
+        th0 = th_eq + offset
+        q_other = model.generalized_force(model.snapshot(th0, np.zeros_like(th0), d, np.zeros_like(d)))
+        for e in stateful:
+            e.initial_torque = -q_other
+    onset = pre + rng.uniform(-0.05, 0.05, d.size)
+    inputs = Inputs(lambda t: (d, np.zeros_like(d)), pulse(np.asarray(magnitudes), np.asarray(durations), onset))
+    sub = 10 if stateful else 4
+    traj = simulate(model, inputs, th0, 0.0, pre + post + 0.1, dt_out=0.01, substeps=sub)
+    return traj, {"d": d, "theta_eq": th_eq, "theta0": th0, "onset": onset}
+
+
+def _member(traj: Trajectory, i: int) -> Trajectory:
+    return Trajectory(traj.t, traj.theta[:, i], traj.theta_dot[:, i], traj.d[:, i], traj.d_dot[:, i],
+                      traj.tau[:, i])
+
+
+def generate(p: CornerParams, effect: tuple[str, Mapping[str, float]] | None, protocol: Protocol,
+             seed: int, sensors: SensorModel = SensorModel(), plugins: Sequence[Any] = (),
+             recordings: list | None = None) -> Dataset:
+    """SYNTHETIC data of one protocol. ``effect`` = (injected effect name, parameters) or None.
+    The returned data carry no label of the effect; ``recordings`` (if a list) receives the raw
+    :class:`Recording` objects (for writing bags)."""
+    rng = np.random.default_rng(seed)
+    out = Dataset()
+    if protocol.sweep_cycles > 0:
+        m_lc = rover(p, effect, True, plugins)
+        sc = sweep_scenario(m_lc, protocol.sweep_cycles, protocol.sweep_period, protocol.sweep_range_deg)
+        traj = simulate(m_lc, sc.inputs, sc.theta0, 0.0, sc.duration, dt_out=0.01, substeps=2)
+        rec = record(m_lc, sc, sensors, seed=int(rng.integers(1 << 31)), traj=traj)
+        if recordings is not None:
+            recordings.append(rec)
+        out = out + from_recording(rec, name=f"sweep-{protocol.sweep_period:.0f}s")
+    if len(protocol.impulse_angles_deg):
+        m_see = rover(p, effect, False, plugins)
+        n = len(protocol.impulse_angles_deg)
+        mags = rng.uniform(*protocol.magnitude_range, n)
+        durs = rng.uniform(*protocol.duration_range, n)
+        traj, info = simulate_impulses(m_see, protocol.impulse_angles_deg, mags, durs, rng,
+                                       protocol.pre, protocol.post)
+        for i, a in enumerate(protocol.impulse_angles_deg):
+            sc = Scenario("impulse", traj.t[-1], Inputs(lambda t: (0.0, 0.0)), float(info["theta0"][i]),
+                          description=f"SYNTHETIC obstacle impulse at {a} deg",
+                          params={"theta_deg": a})
+            rec = record(m_see, sc, sensors, seed=int(rng.integers(1 << 31)), traj=_member(traj, i))
+            if recordings is not None:
+                recordings.append(rec)
+            out = out + from_recording(rec, name=f"impulse-{a:g}deg", post=protocol.post - 0.3)
+    return out

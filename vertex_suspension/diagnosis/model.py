@@ -1,0 +1,426 @@
+"""Batched evaluation of the nominal model plus candidate effects against the data.
+
+One call evaluates many parameter sets: every candidate element is built once with parameter
+*arrays* (one value per batch member, the null value where a member does not use it), so a
+single quasi-static solve or a single RK4 integration (the numpy reference path,
+:func:`vertex_suspension.dynamics.simulate`) serves every candidate, every start and every
+finite-difference perturbation at once.
+
+* Quasi-static (load cell fitted): at each measured block (theta, theta_dot) the lever angle
+  that balances all elements is found by Newton steps from the nominal solution; the residual
+  is the member force against the load cell, in units of the block noise.
+* Dynamic (SEE fitted): each impulse run starts at rest at the measured pre-impulse angle
+  (the actuator length is solved so that the model rests there), the excitation is a torque
+  pulse with 10 ms edges whose impulse, duration and onset are fitted per run (chapter 4's
+  torque_magnitude / torque_stop_time); the residual is the swingarm angle in noise units.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..dynamics import CornerModel, Inputs, simulate
+from ..params import CornerParams
+from ..plugins import fit_parameters
+from ..statics import quasi_static
+from .data import Dataset
+from .generate import pulse
+
+SUBSTEPS = 2          #: RK4 substeps per 10 ms output sample (5 ms step)
+#: resolution of the diagnosis model itself, added in quadrature to the measurement noise:
+#: the quasi-static evaluation at block-averaged angle and velocity (about 1.5 lbf) and the 5 ms
+#: RK4 step (about 0.01 deg against a fine-step integration)
+FORCE_FLOOR = 1.5 * 4.4482216152605      # N
+ANGLE_FLOOR = float(np.radians(0.01))    # rad
+
+
+@dataclass
+class Spec:
+    """One candidate: its class and parameter declarations."""
+
+    name: str
+    cls: type
+    params: dict[str, tuple[float, float, float]]
+    events: dict[str, tuple[float, float, float]]
+    needs_onset: bool = False
+    effect: str = ""
+    description: str = ""
+    units: dict[str, str] = field(default_factory=dict)
+    plugin: bool = False
+
+    @staticmethod
+    def of(name: str, cls: type, plugin: bool = False) -> "Spec":
+        allp = fit_parameters(cls)
+        ev = dict(getattr(cls, "event_parameters", {}) or {})
+        return Spec(name, cls, {k: v for k, v in allp.items() if k not in ev},
+                    {k: allp[k] for k in ev}, bool(getattr(cls, "needs_onset", False)),
+                    str(getattr(cls, "effect", "") or name), str(getattr(cls, "description", "") or cls.__doc__ or ""),
+                    dict(getattr(cls, "units", {}) or {}), plugin)
+
+
+#: per run: impulse [N m s], duration [s], onset [s], rest-angle offset [rad] (the encoder gives
+#: the rest angle only to within half a count)
+NUIS = ("impulse", "duration", "onset", "rest")
+REST_RANGE = 0.6 * 2.0 * np.pi / 2**13
+
+
+class Problem:
+    """A combination of candidates and the layout of its parameter vector x:
+    [globals of each spec] + [event params per spec x run] + [nuisance per run]."""
+
+    def __init__(self, specs: Sequence[Spec], n_runs: int, onsets: Sequence[float]):
+        self.specs = list(specs)
+        self.R = n_runs
+        names, lo, hi, null, kind = [], [], [], [], []
+        for s in self.specs:
+            for k, (n0, a, b) in s.params.items():
+                names.append(f"{s.name}.{k}"); null.append(n0); lo.append(a); hi.append(b); kind.append(-1)
+        for s in self.specs:
+            for k, (n0, a, b) in s.events.items():
+                for r in range(n_runs):
+                    names.append(f"{s.name}.{k}[{r}]"); null.append(n0); lo.append(a); hi.append(b); kind.append(r)
+        for r in range(n_runs):
+            for k, n0, a, b in (("impulse", 200.0, 5.0, 3000.0), ("duration", 0.08, 0.02, 0.3),
+                                ("onset", onsets[r], onsets[r] - 0.08, onsets[r] + 0.05),
+                                ("rest", 0.0, -REST_RANGE, REST_RANGE)):
+                names.append(f"run{r}.{k}"); null.append(n0); lo.append(a); hi.append(b); kind.append(r)
+        self.names = names
+        self.lo, self.hi, self.null = np.array(lo), np.array(hi), np.array(null)
+        self.kind = np.array(kind)          # -1 global, r: belongs to run r
+        self.n_global = int(np.sum(self.kind == -1) - 0)
+        self.n_event = sum(len(s.events) for s in self.specs) * n_runs
+        self.nuis0 = len(names) - len(NUIS) * n_runs
+
+    @property
+    def key(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.specs)
+
+    def candidate_values(self, x: np.ndarray) -> dict[str, dict[str, Any]]:
+        """{spec: {param: value}} with event params as arrays over runs."""
+        out: dict[str, dict[str, Any]] = {}
+        i = 0
+        for s in self.specs:
+            out[s.name] = {}
+            for k in s.params:
+                out[s.name][k] = x[i]; i += 1
+        for s in self.specs:
+            for k in s.events:
+                out[s.name][k] = x[i:i + self.R].copy(); i += self.R
+        return out
+
+    def nuisance(self, x: np.ndarray) -> np.ndarray:
+        return x[self.nuis0:].reshape(self.R, len(NUIS))
+
+    def with_nuisance(self, x: np.ndarray, nuis: np.ndarray) -> np.ndarray:
+        x = x.copy()
+        x[self.nuis0:] = np.asarray(nuis).ravel()
+        return x
+
+
+@dataclass
+class Item:
+    """One evaluation request: a problem at x, the quasi-static part and/or some runs."""
+
+    problem: Problem
+    x: np.ndarray
+    qs: bool
+    runs: Sequence[int]
+
+
+def member_force(model: CornerModel, k, n_extra: int) -> np.ndarray:
+    """SEE / load-cell member force (compression +) of a composite model: the nominal law plus
+    every extra element's change of it (several candidates may each report one)."""
+    nominal = model.elements[:len(model.elements) - n_extra]
+    f0 = {}
+    for e in nominal:
+        f0.update(e.forces(k))
+    base = f0["member_force"]
+    total = base
+    for e in model.elements[len(model.elements) - n_extra:]:
+        fe = e.forces(k)
+        if "member_force" in fe:
+            total = total + (fe["member_force"] - base)
+    return total
+
+
+def rk4(model: CornerModel, inputs: Inputs, theta0: np.ndarray, t_end: float, dt_out: float,
+        substeps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The reference RK4 of :func:`vertex_suspension.dynamics.simulate` for a batch, returning
+    only theta; a member that diverges becomes NaN instead of stopping the whole batch."""
+    n_out = int(round(t_end / dt_out)) + 1
+    h = dt_out / substeps
+    th = np.array(theta0, float)
+    om = np.zeros_like(th)
+    t_arr = np.arange(n_out) * dt_out
+    out = np.empty((n_out, th.size))
+
+    def f(t, th, om):
+        d, dd = inputs.actuator(t)
+        return om, model.acceleration(t, th, om, d, dd, inputs.wheel_torque(t))
+
+    with np.errstate(all="ignore"):
+        for i in range(n_out):
+            out[i] = th
+            if i == n_out - 1:
+                break
+            t = t_arr[i]
+            for j in range(substeps):
+                tj = t + j * h
+                k1t, k1o = f(tj, th, om)
+                k2t, k2o = f(tj + 0.5 * h, th + 0.5 * h * k1t, om + 0.5 * h * k1o)
+                k3t, k3o = f(tj + 0.5 * h, th + 0.5 * h * k2t, om + 0.5 * h * k2o)
+                k4t, k4o = f(tj + h, th + h * k3t, om + h * k3o)
+                th = th + h / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t)
+                om = om + h / 6.0 * (k1o + 2 * k2o + 2 * k3o + k4o)
+            bad = ~np.isfinite(th) | (np.abs(th) > 3.0)
+            if bad.any():
+                th = np.where(bad, np.nan, th)
+                om = np.where(bad, np.nan, om)
+    return t_arr, out
+
+
+class Evaluator:
+    """Residuals of the nominal model + candidates on one dataset (training or held-out)."""
+
+    def __init__(self, p: CornerParams, data: Dataset, library: Mapping[str, Spec]):
+        self.p_lc = p.replace(load_cell=True)
+        self.p_see = p.replace(load_cell=False)
+        data = copy.deepcopy(data)            # despiking and the noise floor act on a copy
+        for s in data.sweeps:
+            s.meta["sigma_measured"] = s.sigma
+            s.sigma = float(np.hypot(s.sigma, FORCE_FLOOR))
+        for r in data.impulses:
+            r.meta["sigma_measured"] = r.sigma
+            r.sigma = float(np.hypot(r.sigma, ANGLE_FLOOR))
+        self.data = data
+        self.library = dict(library)
+        self.m_lc = CornerModel(self.p_lc)
+        self.m_see = CornerModel(self.p_see)
+        self.sweeps = []
+        for s in data.sweeps:
+            qs = quasi_static(self.m_lc, s.theta)      # at rest; the velocity enters below
+            self.sweeps.append({"phi": qs.phi, "regime": qs.regime, "force0": qs.member_force})
+        if data.sweeps:                                 # nominal lever angle at the measured velocity
+            for s, pre in zip(data.sweeps, self.sweeps):
+                pre["acc"] = np.gradient(s.theta_dot, s.t) if s.n > 2 else np.zeros(s.n)
+                pre["phi"] = self._newton_phi(self.m_lc, s.theta[None], s.theta_dot[None], pre["phi"][None],
+                                              acc=pre["acc"][None])[0]
+                pre["slope"] = self._phi_slope(self.m_lc, s.theta, s.theta_dot, pre["phi"], pre["acc"])
+        self.runs = []
+        for r in data.impulses:
+            m = self.dyn_model(r)
+            d0 = self._solve_d(m, np.array([r.theta0]),
+                               m.geometry.actuator_length(np.array([r.theta0]), np.zeros(1))[0])[0]
+            z = np.zeros(1)
+            th = np.array([r.theta0])
+            q0 = m.generalized_force(m.snapshot(th, z, np.array([d0]), z, 0.0))
+            q1 = m.generalized_force(m.snapshot(th, z, np.array([d0 + 1e-7]), z, 0.0))
+            self.runs.append({"d0": float(d0), "t_end": float(r.t[-1]) + 0.02,
+                              "slope": float(((q1 - q0) / 1e-7)[0])})
+        self.t_end = max([x["t_end"] for x in self.runs], default=0.0)
+        self.m_total = sum(s.n for s in data.sweeps) + sum(r.n for r in data.impulses)
+
+    def dyn_model(self, run) -> CornerModel:
+        """The nominal corner of an impulse run: with the load cell if the run had it fitted."""
+        return self.m_lc if run.load_cell else self.m_see
+
+    # -- structure -------------------------------------------------------------------------
+    @property
+    def R(self) -> int:
+        return len(self.data.impulses)
+
+    def onsets(self) -> list[float]:
+        return [r.onset for r in self.data.impulses]
+
+    def problem(self, names: Sequence[str]) -> Problem:
+        return Problem([self.library[n] for n in names], self.R, self.onsets())
+
+    def blocks(self) -> list[tuple[str, int]]:
+        return [("sweep", s.n) for s in self.data.sweeps] + [("run", r.n) for r in self.data.impulses]
+
+    # -- elements --------------------------------------------------------------------------
+    def _elements(self, p: CornerParams, values: list[dict[str, dict[str, Any]]], shape: tuple,
+                  onset: np.ndarray | None) -> list:
+        """Composite candidate elements for a batch of members; ``values[b]`` maps spec -> params."""
+        used = sorted({n for v in values for n in v})
+        elems = []
+        for name in used:
+            spec = self.library[name]
+            kw: dict[str, Any] = {}
+            for k, (n0, _, _) in {**spec.params, **spec.events}.items():
+                arr = np.array([v[name][k] if name in v else n0 for v in values], float)
+                kw[k] = arr.reshape(shape)
+            if spec.needs_onset:
+                kw["onset"] = (onset if onset is not None else np.full(len(values), np.inf)).reshape(shape)
+            elems.append(spec.cls(p, **kw))
+        return elems
+
+    @staticmethod
+    def _solve_d(model: CornerModel, theta0: np.ndarray, d: np.ndarray, iters: int = 7,
+                 slope0: np.ndarray | None = None) -> np.ndarray:
+        """Actuator length at which the model rests at theta0 (guarded Newton). Where a
+        candidate makes the law flat (a dead zone), the nominal slope ``slope0`` moves the
+        iterate out of it."""
+        d = np.array(d, float)
+        z = np.zeros_like(theta0)
+        with np.errstate(all="ignore"):
+            for _ in range(iters):
+                q0 = model.generalized_force(model.snapshot(theta0, z, d, z, 0.0))
+                q1 = model.generalized_force(model.snapshot(theta0, z, d + 1e-7, z, 0.0))
+                slope = (q1 - q0) / 1e-7
+                if slope0 is not None:
+                    slope = np.where(np.abs(slope) > 0.05 * np.abs(slope0), slope, 0.2 * slope0)   # big steps out
+                ok = np.isfinite(slope) & (np.abs(slope) > 1e-3)
+                step = np.where(ok, q0 / np.where(ok, slope, 1.0), 0.0)
+                d = d - np.clip(step, -0.01, 0.01)
+        return d
+
+    # -- evaluation ------------------------------------------------------------------------
+    def evaluate(self, items: Sequence[Item]) -> list[dict]:
+        out: list[dict] = [{"qs": None, "runs": {}} for _ in items]
+        qs_items = [i for i, it in enumerate(items) if it.qs and self.data.sweeps]
+        if qs_items:
+            vals = [items[i].problem.candidate_values(items[i].x) for i in qs_items]
+            # event parameters do not act on the sweep
+            vals = [{n: {k: (v if np.ndim(v) == 0 else self.library[n].events[k][0]) for k, v in d.items()}
+                     for n, d in vv.items()} for vv in vals]
+            res = self._qs(vals)
+            for j, i in enumerate(qs_items):
+                out[i]["qs"] = res[j]
+        members = [(i, r) for i, it in enumerate(items) for r in it.runs]
+        if members:
+            traj_res = self._dyn(items, members)
+            for (i, r), rr in zip(members, traj_res):
+                out[i]["runs"][r] = rr
+        return out
+
+    @staticmethod
+    def _newton_phi(model: CornerModel, th: np.ndarray, om: np.ndarray, phi: np.ndarray,
+                    iters: int = 7, acc: np.ndarray | None = None, slope0: np.ndarray | None = None) -> np.ndarray:
+        """Lever angle balancing every element and the swingarm's inertia at (theta,
+        theta_dot, theta_ddot), the lever at rest relative to the swingarm (d_dot =
+        dd/dtheta theta_dot). Guarded Newton; where a candidate's law is flat (a dead zone)
+        the nominal slope ``slope0`` moves the iterate out of it."""
+        g = model.geometry
+        m, dm = model.mass(th)
+        inertia = 0.0 if acc is None else m * acc + 0.5 * dm * om**2
+
+        def q(ph):
+            _, d_th, _ = g.actuator_length(th, ph)
+            return model.generalized_force(model.snapshot_at_phi(th, ph, om, d_th * om)) - inertia
+
+        phi = np.array(phi, float)
+        with np.errstate(all="ignore"):
+            for _ in range(iters):
+                f0 = q(phi)
+                slope = (q(phi + 1e-6) - f0) / 1e-6
+                if slope0 is not None:
+                    slope = np.where(np.abs(slope) > 0.05 * np.abs(slope0), slope, 0.2 * slope0)   # big steps out
+                ok = np.isfinite(slope) & (np.abs(slope) > 1e-6)
+                step = np.where(ok, f0 / np.where(ok, slope, 1.0), 0.0)
+                phi = phi - np.clip(step, -0.05, 0.05)
+        return phi
+
+    def _phi_slope(self, model: CornerModel, th, om, phi, acc) -> np.ndarray:
+        g = model.geometry
+        m, dm = model.mass(th)
+        inertia = m * acc + 0.5 * dm * om**2
+
+        def q(ph):
+            _, d_th, _ = g.actuator_length(th, ph)
+            return model.generalized_force(model.snapshot_at_phi(th, ph, om, d_th * om)) - inertia
+        return (q(phi + 1e-6) - q(phi)) / 1e-6
+
+    def despike(self, blocks: Sequence[np.ndarray], limit: float = 12.0) -> int:
+        """Drop isolated samples of the impulse runs whose residual jumps more than ``limit``
+        noise units from the median of its neighbours' residuals: spurious samples the
+        offline rule let through (model-aided). Returns how many were dropped."""
+        ns = len(self.data.sweeps)
+        n = 0
+        for j, r in enumerate(self.data.impulses):
+            z = np.asarray(blocks[ns + j])
+            bad = np.zeros(z.size, bool)
+            for i in range(2, z.size - 2):
+                nb = np.concatenate([z[i - 2:i], z[i + 1:i + 3]])
+                bad[i] = abs(z[i] - np.median(nb)) > limit
+            if bad.any():
+                r.t, r.theta = r.t[~bad], r.theta[~bad]
+                r.meta["despiked"] = int(r.meta.get("despiked", 0)) + int(bad.sum())
+                n += int(bad.sum())
+        self.m_total = sum(s.n for s in self.data.sweeps) + sum(r.n for r in self.data.impulses)
+        return n
+
+    def _qs(self, vals: list[dict]) -> list[np.ndarray]:
+        P = len(vals)
+        elems = self._elements(self.p_lc, vals, (P, 1), None)
+        model = CornerModel(self.p_lc, extra=elems)
+        g = model.geometry
+        per_item = [[] for _ in range(P)]
+        for s, pre in zip(self.data.sweeps, self.sweeps):
+            th = np.broadcast_to(s.theta, (P, s.n))
+            om = np.broadcast_to(s.theta_dot, (P, s.n))
+            phi = np.broadcast_to(pre["phi"], (P, s.n)).copy()
+            if elems:
+                phi = self._newton_phi(model, th, om, phi, acc=np.broadcast_to(pre["acc"], (P, s.n)),
+                                       slope0=np.broadcast_to(pre["slope"], (P, s.n)))
+            _, d_th, _ = g.actuator_length(th, phi)
+            k = model.snapshot_at_phi(th, phi, om, d_th * om)
+            force = -member_force(model, k, len(elems))
+            r = (force - s.force) / s.sigma
+            for b in range(P):
+                per_item[b].append(r[b])
+        return [np.concatenate(x) for x in per_item]
+
+    def _dyn(self, items: Sequence[Item], members: list[tuple[int, int]]) -> list[np.ndarray]:
+        """Runs with and without the load cell fitted are integrated as separate batches."""
+        out: list[np.ndarray | None] = [None] * len(members)
+        for lc in (False, True):
+            idx = [b for b, (_, r) in enumerate(members) if self.data.impulses[r].load_cell == lc]
+            if idx:
+                for b, res in zip(idx, self._dyn_group(items, [members[b] for b in idx], lc)):
+                    out[b] = res
+        return out  # type: ignore[return-value]
+
+    def _dyn_group(self, items: Sequence[Item], members: list[tuple[int, int]], load_cell: bool) -> list[np.ndarray]:
+        B = len(members)
+        pc = self.p_lc if load_cell else self.p_see
+        vals, nuis, th0 = [], np.empty((B, len(NUIS))), np.empty(B)
+        for b, (i, r) in enumerate(members):
+            v = items[i].problem.candidate_values(items[i].x)
+            v = {n: {k: (x[r] if np.ndim(x) else x) for k, x in d.items()} for n, d in v.items()}
+            vals.append(v)
+            nuis[b] = items[i].problem.nuisance(items[i].x)[r]
+            th0[b] = self.data.impulses[r].theta0
+        th0 = th0 + nuis[:, 3]
+        onset = nuis[:, 2]
+        elems = self._elements(pc, vals, (B,), onset)
+        model = CornerModel(pc, extra=elems)
+        d0 = np.array([self.runs[r]["d0"] for _, r in members])
+        slope0 = np.array([self.runs[r]["slope"] for _, r in members])
+        d = self._solve_d(model, th0, d0, slope0=slope0)
+        mag = nuis[:, 0] / nuis[:, 1]
+        inputs = Inputs(lambda t: (d, np.zeros_like(d)), pulse(mag, nuis[:, 1], onset))
+        t_out, theta = rk4(model, inputs, th0, self.t_end, 0.01, SUBSTEPS)
+        out = []
+        for b, (_, r) in enumerate(members):
+            run = self.data.impulses[r]
+            sim = np.interp(run.t, t_out, theta[:, b])
+            out.append((sim - run.theta) / run.sigma)
+        return out
+
+    def simulate_run(self, problem: Problem, x: np.ndarray, r: int) -> np.ndarray:
+        """Model angle at the data times of run r (for plots)."""
+        res = self.evaluate([Item(problem, x, False, [r])])[0]["runs"][r]
+        run = self.data.impulses[r]
+        return run.theta + res * run.sigma
+
+    def qs_force(self, problem: Problem, x: np.ndarray) -> list[np.ndarray]:
+        res = self.evaluate([Item(problem, x, True, [])])[0]["qs"]
+        out, i = [], 0
+        for s in self.data.sweeps:
+            out.append(s.force + res[i:i + s.n] * s.sigma)
+            i += s.n
+        return out
