@@ -60,7 +60,9 @@ def test_cli_bag_is_labelled_synthetic_with_truth_in_the_output_layout(tmp_path)
 
 
 def test_inject_without_the_diagnosis_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    # a build without the diagnosis: neither the package nor its module can be imported
     monkeypatch.setitem(sys.modules, "vertex_suspension.diagnosis", None)
+    monkeypatch.setitem(sys.modules, "vertex_suspension.diagnosis.injected", None)
     assert cli.main(["simulate", "impulses", "--out", str(tmp_path / "x"), "--inject", "friction:scale=2"]) == 2
     assert "vertex_suspension.diagnosis.injected" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
@@ -74,6 +76,12 @@ class ExtraTorque(ForceElement):
 
     def generalized_force(self, k):
         return np.full(np.shape(k.theta), self.torque)
+
+
+def test_bad_injection_parameters_are_a_clear_error(tmp_path, capsys):
+    assert cli.main(["simulate", "impulses", "--out", str(tmp_path / "y"), "--inject", "friction:scale=2"]) == 2
+    assert "--inject friction" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
 
 
 def test_injected_effects_reach_the_simulated_rover_and_the_metadata(monkeypatch):

@@ -120,7 +120,10 @@ def build_elements(effects: Sequence[Effect], corner: str, p: CornerParams) -> l
                     raise ConfigError("--inject needs vertex_suspension.diagnosis.injected (the diagnosis, "
                                       "issue 5), which this build does not have") from None
                 raise
-            elements.append(injected.make(e.name, {k: float(v) for k, v in e.params.items()}, p))
+            try:
+                elements.append(injected.make(e.name, {k: float(v) for k, v in e.params.items()}, p))
+            except (TypeError, ValueError, KeyError) as exc:
+                raise ConfigError(f"--inject {e.name}: {exc}") from None
         else:
             try:
                 plugins = importlib.import_module("vertex_suspension.plugins")
@@ -129,7 +132,10 @@ def build_elements(effects: Sequence[Effect], corner: str, p: CornerParams) -> l
                     raise ConfigError("--plugin needs vertex_suspension.plugins, which this build does not have") from None
                 raise
             cls = plugins.load_class(e.name)
-            elements.append(cls(p, **e.params))
+            try:
+                elements.append(cls(p, **e.params))
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"--plugin {e.name}: {exc}") from None
     return elements
 
 
