@@ -173,7 +173,7 @@ class StictionHold(Candidate):
     name = "cand_stiction"
     effect = "stiction"
     description = "low-speed static-friction peak + holding torque before each impulse"
-    parameters = {"peak": (0.0, 0.0, 600.0), "velocity": (0.01, 0.001, 0.1)}
+    parameters = {"peak": (0.0, 0.0, 600.0), "velocity": (0.005, 0.001, 0.02)}
     event_parameters = {"hold": (0.0, -600.0, 600.0)}
     units = {"peak": "N m", "velocity": "rad/s", "hold": "N m"}
     needs_onset = True
@@ -218,6 +218,7 @@ class BushingCompliance(Candidate):
     (and on the load cell's bushings when one is fitted)."""
 
     name = "cand_compliance"
+    rough = True          #: the rate enters nonlinearly through the dynamics: grid starts too
     effect = "compliance"
     description = "factor on the bushing + strap (or load-cell bushing) rate"
     parameters = {"rate_factor": (1.0, 0.2, 5.0)}

@@ -50,8 +50,8 @@ class Protocol:
 TRAIN = Protocol()
 HOLDOUT = Protocol(sweep_period=50.0, impulse_angles_deg=(3.0, 15.0, 28.0))
 #: shorter recordings for the CI's tests
-SMALL_TRAIN = Protocol(sweep_period=40.0, impulse_angles_deg=(9.5, 22.0), post=1.8)
-SMALL_HOLDOUT = Protocol(sweep_period=34.0, impulse_angles_deg=(3.0, 15.0), post=1.8)
+SMALL_TRAIN = Protocol(sweep_period=32.0, impulse_angles_deg=(9.5, 22.0), post=1.6)
+SMALL_HOLDOUT = Protocol(sweep_period=28.0, impulse_angles_deg=(3.0, 15.0), post=1.6)
 #: the benchmark's: a 300 s sweep (5 cycles) and six impulse runs
 BENCH_TRAIN = Protocol(sweep_cycles=5.0, impulse_angles_deg=(-2.0, 4.0, 9.5, 15.0, 22.0, 28.0))
 BENCH_HOLDOUT = Protocol(sweep_cycles=2.0, sweep_period=50.0, impulse_angles_deg=(1.0, 12.0, 25.0))

@@ -42,7 +42,7 @@ import numpy as np
 from .. import units as u
 from ..dynamics import CornerModel, SEA_SIDE
 from ..elements import ForceElement, Snapshot, dual_rate_force, see_member_force
-from ..params import CornerParams
+from ..params import ConfigError, CornerParams
 from .candidates import _grav_wheel, _mass_terms, member_zero, nominal_wheel0
 
 
@@ -53,8 +53,8 @@ class Injected(ForceElement):
     def __init__(self, p: CornerParams, **params: float):
         unknown = set(params) - set(self.defaults)
         if unknown:
-            raise TypeError(f"{type(self).__name__}: unknown parameter(s) {sorted(unknown)}; "
-                            f"known: {sorted(self.defaults)}")
+            raise ConfigError(f"injected effect {type(self).__name__}: unknown parameter(s) "
+                              f"{', '.join(sorted(unknown))}; known: {', '.join(sorted(self.defaults))}")
         self.p = p
         self.values = {**self.defaults, **{k: float(v) for k, v in params.items()}}
         for k, v in self.values.items():
@@ -407,7 +407,7 @@ def make(name: str, params: Mapping[str, float] | None, corner_params: CornerPar
     try:
         cls = _CLASSES[name]
     except KeyError:
-        raise KeyError(f"unknown injected effect {name!r}; known: {', '.join(_CLASSES)}") from None
+        raise ConfigError(f"unknown injected effect {name!r}; known: {', '.join(_CLASSES)}") from None
     return cls(corner_params, **{**INJECTABLE[name], **dict(params or {})})
 
 
