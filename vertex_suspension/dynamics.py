@@ -197,6 +197,17 @@ class Trajectory:
         return model.snapshot(self.theta, self.theta_dot, self.d, self.d_dot, self.t, self.tau)
 
 
+def rk4_step(f: Callable[[float, Array, Array], tuple[Array, Array]], t: float, h: float,
+             th: Array, om: Array) -> tuple[Array, Array]:
+    """One classical RK4 step of ``(theta, omega)' = f(t, theta, omega)`` (batched arrays)."""
+    k1t, k1o = f(t, th, om)
+    k2t, k2o = f(t + 0.5 * h, th + 0.5 * h * k1t, om + 0.5 * h * k1o)
+    k3t, k3o = f(t + 0.5 * h, th + 0.5 * h * k2t, om + 0.5 * h * k2o)
+    k4t, k4o = f(t + h, th + h * k3t, om + h * k3o)
+    return (th + h / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t),
+            om + h / 6.0 * (k1o + 2 * k2o + 2 * k3o + k4o))
+
+
 def simulate(model: CornerModel, inputs: Inputs, theta0: float | Array, theta_dot0: float | Array,
              t_end: float, dt_out: float = 0.01, substeps: int = 10) -> Trajectory:
     """Integrate with classical RK4 at ``dt_out / substeps`` and sample every ``dt_out``.
@@ -234,13 +245,7 @@ def simulate(model: CornerModel, inputs: Inputs, theta0: float | Array, theta_do
         if i == n_out - 1:
             break
         for j in range(substeps):
-            tj = t + j * h
-            k1t, k1o = f(tj, th, om)
-            k2t, k2o = f(tj + 0.5 * h, th + 0.5 * h * k1t, om + 0.5 * h * k1o)
-            k3t, k3o = f(tj + 0.5 * h, th + 0.5 * h * k2t, om + 0.5 * h * k2o)
-            k4t, k4o = f(tj + h, th + h * k3t, om + h * k3o)
-            th = th + h / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t)
-            om = om + h / 6.0 * (k1o + 2 * k2o + 2 * k3o + k4o)
+            th, om = rk4_step(f, t + j * h, h, th, om)
         if not np.all(np.isfinite(th)):
             raise FloatingPointError(f"simulation diverged at t = {t:.3f} s")
     return Trajectory(t_arr, out_th, out_om, out_d, out_dd, out_tau)

@@ -68,6 +68,15 @@ def _mass_terms(p: CornerParams, theta: Array, wheel0: tuple[Array, Array]) -> t
     return m, dm
 
 
+def sprung_mass_terms(p: CornerParams, theta: Array, mass: Array) -> tuple[Array, Array]:
+    """M and dM/dtheta of an extra sprung mass (it follows the wheel centre horizontally, as
+    the sprung quarter does) for the nominal wheel point."""
+    n0 = nominal_wheel0(p)
+    c, s = np.cos(theta), np.sin(theta)
+    wx, wy = n0[0] * c - n0[1] * s, n0[0] * s + n0[1] * c
+    return mass * wx**2, -2.0 * mass * wx * wy
+
+
 def nominal_wheel0(p: CornerParams) -> tuple[float, float]:
     r = p.rover
     k0 = r.caster_angle - r.caster_reference_angle
@@ -141,11 +150,7 @@ class SprungLoadShare(Candidate):
         return self.p.rover.g * self._dm() * (self.p.rover.wheel_radius - k.wheel_y)
 
     def mass_correction(self, theta: Array) -> tuple[Array, Array]:
-        n0 = nominal_wheel0(self.p)
-        c, s = np.cos(theta), np.sin(theta)
-        wx, wy = n0[0] * c - n0[1] * s, n0[0] * s + n0[1] * c
-        dm = self._dm()
-        return dm * wx**2, -2.0 * dm * wx * wy
+        return sprung_mass_terms(self.p, theta, self._dm())
 
 
 class DirectionalFriction(Candidate):

@@ -43,7 +43,7 @@ from .. import units as u
 from ..dynamics import CornerModel, SEA_SIDE
 from ..elements import ForceElement, Snapshot, dual_rate_force, see_member_force
 from ..params import ConfigError, CornerParams
-from .candidates import _grav_wheel, _mass_terms, member_zero, nominal_wheel0
+from .candidates import _grav_wheel, _mass_terms, member_zero, nominal_wheel0, sprung_mass_terms
 
 
 class Injected(ForceElement):
@@ -244,11 +244,7 @@ class Payload(Injected):
         return self.p.rover.g * self._share_mass() * (self.p.rover.wheel_radius - k.wheel_y)
 
     def mass_correction(self, theta: Array):
-        w0 = nominal_wheel0(self.p)
-        c, s = np.cos(theta), np.sin(theta)
-        wx, wy = w0[0] * c - w0[1] * s, w0[0] * s + w0[1] * c
-        m = self._share_mass()
-        return m * wx**2, -2.0 * m * wx * wy
+        return sprung_mass_terms(self.p, theta, self._share_mass())
 
 
 # ---------------------------------------------------------------------------------------------

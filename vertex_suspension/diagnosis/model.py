@@ -22,7 +22,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..dynamics import CornerModel, Inputs, simulate
+from ..dynamics import CornerModel, Inputs, rk4_step, simulate
 from ..params import CornerParams
 from ..plugins import fit_parameters
 from ..statics import quasi_static
@@ -168,18 +168,25 @@ def rk4(model: CornerModel, inputs: Inputs, theta0: np.ndarray, t_end: float, dt
                 break
             t = t_arr[i]
             for j in range(substeps):
-                tj = t + j * h
-                k1t, k1o = f(tj, th, om)
-                k2t, k2o = f(tj + 0.5 * h, th + 0.5 * h * k1t, om + 0.5 * h * k1o)
-                k3t, k3o = f(tj + 0.5 * h, th + 0.5 * h * k2t, om + 0.5 * h * k2o)
-                k4t, k4o = f(tj + h, th + h * k3t, om + h * k3o)
-                th = th + h / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t)
-                om = om + h / 6.0 * (k1o + 2 * k2o + 2 * k3o + k4o)
+                th, om = rk4_step(f, t + j * h, h, th, om)
             bad = ~np.isfinite(th) | (np.abs(th) > 3.0)
             if bad.any():
                 th = np.where(bad, np.nan, th)
                 om = np.where(bad, np.nan, om)
     return t_arr, out
+
+
+def _lever_balance(model: CornerModel, th: np.ndarray, om: np.ndarray, acc: np.ndarray | None):
+    """q(phi): the generalized force of every element less the swingarm's inertia at (theta,
+    theta_dot, theta_ddot) with the lever at angle phi, at rest relative to the swingarm."""
+    g = model.geometry
+    m, dm = model.mass(th)
+    inertia = 0.0 if acc is None else m * acc + 0.5 * dm * om**2
+
+    def q(ph):
+        _, d_th, _ = g.actuator_length(th, ph)
+        return model.generalized_force(model.snapshot_at_phi(th, ph, om, d_th * om)) - inertia
+    return q
 
 
 class Evaluator:
@@ -304,14 +311,7 @@ class Evaluator:
         theta_dot, theta_ddot), the lever at rest relative to the swingarm (d_dot =
         dd/dtheta theta_dot). Guarded Newton; where a candidate's law is flat (a dead zone)
         the nominal slope ``slope0`` moves the iterate out of it."""
-        g = model.geometry
-        m, dm = model.mass(th)
-        inertia = 0.0 if acc is None else m * acc + 0.5 * dm * om**2
-
-        def q(ph):
-            _, d_th, _ = g.actuator_length(th, ph)
-            return model.generalized_force(model.snapshot_at_phi(th, ph, om, d_th * om)) - inertia
-
+        q = _lever_balance(model, th, om, acc)
         phi = np.array(phi, float)
         with np.errstate(all="ignore"):
             for _ in range(iters):
@@ -325,13 +325,7 @@ class Evaluator:
         return phi
 
     def _phi_slope(self, model: CornerModel, th, om, phi, acc) -> np.ndarray:
-        g = model.geometry
-        m, dm = model.mass(th)
-        inertia = m * acc + 0.5 * dm * om**2
-
-        def q(ph):
-            _, d_th, _ = g.actuator_length(th, ph)
-            return model.generalized_force(model.snapshot_at_phi(th, ph, om, d_th * om)) - inertia
+        q = _lever_balance(model, th, om, acc)
         return (q(phi + 1e-6) - q(phi)) / 1e-6
 
     def despike(self, blocks: Sequence[np.ndarray], limit: float = 12.0) -> int:
