@@ -10,10 +10,10 @@ Steps (see docs/diagnosis.md):
 3. **Held-out score.** With the candidate's parameters frozen, only the per-run excitation
    (and event parameters) are re-fitted on the held-out data. The score is a held-out BIC
    gain: ``sum_b f_b (chi2_0,b - chi2_c,b) - k ln N_eff`` where ``f_b`` is the share of
-   effectively independent residual samples in block b (AR(1)), so smooth, correlated
+   effectively independent residual samples in block b (``fit.independent_share``), so correlated
    misfit counts for less than white noise; ``k`` counts the candidate's parameters.
 4. **Forward selection.** The best candidate is taken if its score exceeds ``THRESHOLD``
-   (10: "very strong" evidence on the Kass-Raftery scale); further candidates are added while
+   (25: beyond "very strong" evidence, 10, on the Kass-Raftery scale); further candidates are added while
    the held-out score of the addition exceeds it too. No candidate above it: "no significant
    gap".
 """
@@ -29,7 +29,7 @@ from .. import units as u
 from ..params import CornerParams
 from .candidates import CANDIDATES
 from .data import Dataset
-from .fit import FitState, ar1_factor, covariance, eval_with_jacobian, linear_starts, lockstep_lm
+from .fit import FitState, independent_share, covariance, eval_with_jacobian, linear_starts, lockstep_lm
 from .model import Evaluator, Problem, Spec
 
 THRESHOLD = 25.0          #: held-out BIC gain that counts as a significant improvement
@@ -60,6 +60,38 @@ def _initial_nuisance(ev: Evaluator) -> np.ndarray:
     return np.array(out).reshape(-1)
 
 
+#: the excitation grid each run's fit starts from: impulse magnitudes [N m] x durations [s]
+SCAN_IMPULSES = (40.0, 80.0, 150.0, 250.0, 400.0, 600.0, 900.0, 1400.0, 2000.0, 2800.0)
+SCAN_DURATIONS = (0.04, 0.08, 0.15)
+
+
+def _scan_nuisance(ev: Evaluator, pr: Problem, x: np.ndarray) -> np.ndarray:
+    """The best grid point of each run's impulse and duration, from one batched evaluation
+    (every run integrated at every grid point). The swingarm's response to the impulse is far
+    from linear in it (the travel limits, the SEE's kink, stiction), so a least-squares fit of
+    the excitation from a single guess can stall in a local minimum that a candidate effect
+    then "explains"; the grid start removes that."""
+    from .model import Item
+    if not ev.R:
+        return x
+    grid = [(a, b) for a in SCAN_IMPULSES for b in SCAN_DURATIONS]
+    cols = [(pr.names.index(f"run{r}.impulse"), pr.names.index(f"run{r}.duration")) for r in range(ev.R)]
+    xs = [x]                                   # the guess itself competes with the grid
+    for a, b in grid:
+        xg = x.copy()
+        for ia, ib in cols:
+            xg[ia], xg[ib] = a, b
+        xs.append(np.clip(xg, pr.lo, pr.hi))
+    parts = ev.evaluate([Item(pr, xg, False, list(range(ev.R))) for xg in xs])
+    out = x.copy()
+    for r, (ia, ib) in enumerate(cols):
+        cost = np.array([float(np.sum(np.asarray(q["runs"][r], float) ** 2)) for q in parts])
+        cost[~np.isfinite(cost)] = np.inf
+        j = int(np.argmin(cost))
+        out[ia], out[ib] = xs[j][ia], xs[j][ib]
+    return out
+
+
 def _gap(blocks: Sequence[np.ndarray]) -> float:
     """RMS of the standardised residual in excess of the noise (noise units)."""
     z = np.concatenate(blocks)
@@ -72,7 +104,7 @@ def chi2_blocks(blocks: Sequence[np.ndarray]) -> np.ndarray:
 
 def bic_gain(blocks0: Sequence[np.ndarray], blocks1: Sequence[np.ndarray], k: int) -> tuple[float, float]:
     """Held-out BIC gain of blocks1 over blocks0 with k extra parameters, and N_eff."""
-    f = np.array([ar1_factor(b) for b in blocks1])
+    f = np.array([independent_share(b) for b in blocks1])
     n = np.array([b.size for b in blocks1])
     n_eff = float(max(np.sum(f * n), 2.0))
     d = float(np.sum(f * (chi2_blocks(blocks0) - chi2_blocks(blocks1))))
@@ -181,8 +213,8 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
     # 1. baseline -------------------------------------------------------------------------
     bar.set_description("baseline")
     pt0, ph0 = ev_t.problem([]), ev_h.problem([])
-    xt0 = pt0.with_nuisance(pt0.null, _initial_nuisance(ev_t))
-    xh0 = ph0.with_nuisance(ph0.null, _initial_nuisance(ev_h))
+    xt0 = _scan_nuisance(ev_t, pt0, pt0.with_nuisance(pt0.null, _initial_nuisance(ev_t)))
+    xh0 = _scan_nuisance(ev_h, ph0, ph0.with_nuisance(ph0.null, _initial_nuisance(ev_h)))
     base_t, = _fit_nuisance(ev_t, [(pt0, xt0)], True, bar, 6)
     base_h, = _fit_nuisance(ev_h, [(ph0, xh0)], True, bar, 6)
     if ev_t.despike(base_t.blocks) + ev_h.despike(base_h.blocks):

@@ -180,19 +180,32 @@ def linear_starts(ev: Evaluator, union: Problem, x0: np.ndarray, blocks0: list[n
     return starts
 
 
-def ar1_factor(r: np.ndarray) -> float:
-    """(1 - rho) / (1 + rho) for the lag-1 autocorrelation rho: the share of samples that are
-    effectively independent (AR(1) approximation), in [0.005, 1]."""
+def independent_share(r: np.ndarray) -> float:
+    """The share of samples that are effectively independent, ``1 / tau`` with the integrated
+    autocorrelation time ``tau = -1 + 2 sum_m (rho_2m + rho_2m+1)`` summed while the pair sums
+    stay positive (Geyer's initial positive sequence, 1992), in [0.005, 1].
+
+    A residual that still holds a model misfit is correlated; counting its samples as
+    independent would overstate any evidence drawn from it. Unlike a lag-1 (AR(1)) estimate,
+    this one sees that an oscillating misfit (an impulse run's ringing) decorrelates within
+    about a quarter period, while a slowly drifting one (a sweep) does not."""
     r = np.asarray(r, float)
-    if r.size < 4 or not np.all(np.isfinite(r)):
+    n = r.size
+    if n < 4 or not np.all(np.isfinite(r)):
         return 1.0
     a = r - r.mean()
     den = float(np.dot(a, a))
     if den <= 0:
         return 1.0
-    rho = float(np.dot(a[1:], a[:-1]) / den)
-    rho = min(max(rho, 0.0), 0.99)
-    return max((1 - rho) / (1 + rho), 0.005)
+    spec = np.fft.rfft(a, 2 * n)
+    acf = np.fft.irfft(spec * np.conj(spec), 2 * n)[:n] / den
+    tau = -1.0
+    for m in range(0, n - 1, 2):
+        pair = acf[m] + acf[m + 1]
+        if pair <= 0.0:
+            break
+        tau += 2.0 * pair
+    return float(min(max(1.0 / max(tau, 1.0), 0.005), 1.0))
 
 
 def covariance(st: FitState) -> np.ndarray:
@@ -206,7 +219,7 @@ def covariance(st: FitState) -> np.ndarray:
     r = st.r
     m = r.size
     J = st.J[:, F]
-    f = np.mean([ar1_factor(b) for b in st.blocks])
+    f = np.mean([independent_share(b) for b in st.blocks])
     s2 = max(float(np.dot(r, r)) / max(m - F.size, 1), 1.0) / f
     try:
         c = np.linalg.pinv(J.T @ J) * s2

@@ -160,9 +160,9 @@ def build(d: Diagnosis) -> dict:
 
 
 def _aicc(f: Fit, d: Diagnosis) -> float:
-    from .fit import ar1_factor
+    from .fit import independent_share
     blocks0, blocks1 = d.base_hold.blocks, f.holdout.blocks
-    fac = np.array([ar1_factor(b) for b in blocks1])
+    fac = np.array([independent_share(b) for b in blocks1])
     n = float(max(np.sum(fac * np.array([b.size for b in blocks1])), f.k + 3))
     dchi = float(np.sum(fac * (np.array([b @ b for b in blocks0]) - np.array([b @ b for b in blocks1]))))
     k = f.k

@@ -4,7 +4,7 @@ of Table 3.2 and time since the impulse, tested against the measurement noise; w
 
 A region is *flagged* when its residuals are significantly larger than the measurement noise:
 the sum of squared standardised residuals, scaled by the share of effectively independent
-samples (AR(1)), is tested against chi-square with that many degrees of freedom, at a
+samples (``fit.independent_share``), is tested against chi-square with that many degrees of freedom, at a
 Bonferroni-corrected level of 1 % over all regions.
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from scipy import stats
 
 from .. import units as u
 from ..dynamics import REGIME_TEXT
-from .fit import ar1_factor
+from .fit import independent_share
 from .model import Evaluator
 
 ANGLE_EDGES = np.arange(-15.0, 47.6, 5.0)
@@ -90,7 +90,7 @@ def region_masks(S: dict[str, np.ndarray]) -> list[tuple[dict, np.ndarray]]:
 def region_stats(S: dict[str, np.ndarray], m: np.ndarray) -> dict:
     z = S["z"][m]
     res = S["resid"][m]
-    f = ar1_factor(z)
+    f = independent_share(z)
     n_eff = max(f * z.size, 1.0)
     chi2 = float(np.dot(z, z)) * f
     p = float(stats.chi2.sf(chi2, n_eff))
