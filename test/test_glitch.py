@@ -89,3 +89,53 @@ def test_rejects_bad_input_loudly():
         f.push(0.0, 0.1)
     with pytest.raises(ValueError, match="non-finite"):
         f.push(0.01, float("nan"))
+
+
+class _Reference(StreamingGlitchFilter):
+    """The filter as first written: per-fit calls and ``np.median`` of the residuals."""
+    _decide = StreamingGlitchFilter._decide_reference
+
+
+@pytest.mark.parametrize("kw", [{}, {"lookahead": 1}, {"history": 7, "k": 3.0}, {"max_gap": 0.015}])
+def test_compiled_filters_decide_exactly_as_the_reference(fl, rng, kw):
+    """The compiled window decision and the compiled state machine release the same samples
+    with the same verdicts and residuals, bit for bit, through rest, sweep, impulses, a
+    dropout, irregular stamps, a reset and the final flush."""
+    from vertex_suspension.estimation.glitch import CompiledGlitchFilter, make_glitch_filter
+
+    recs = _recordings(fl, "rest")[:1] + _recordings(fl, "sweep") + _recordings(fl, "impulse")[:3]
+    m = CornerModel(fl)
+    recs.append(record(m, rest_scenario(m, duration=5.0), SensorModel(dropouts=((2.0, 0.5),)), seed=4))
+    t = np.cumsum(rng.uniform(0.006, 0.014, 1500))
+    x = np.round(0.2 * np.sin(0.5 * t) / ENCODER_LSB) * ENCODER_LSB
+    x[50::11] += np.radians(0.6)
+    cases = [(r.encoder_t, r.encoder_theta, r.encoder_velocity) for r in recs] + [(t, x, None)]
+    assert isinstance(make_glitch_filter(), CompiledGlitchFilter)
+    for ts, xs, vs in cases:
+        runs = []
+        for cls in (_Reference, StreamingGlitchFilter, CompiledGlitchFilter):
+            f = cls(**kw)
+            assert cls is _Reference or cls is CompiledGlitchFilter or f.compiled
+            out = []
+            for i in range(len(ts)):
+                out += f.push(ts[i], xs[i], None if vs is None else vs[i])
+                if i == len(ts) // 2:
+                    out += f.flush()
+                    f.reset()
+            out += f.flush()
+            runs.append((out, f.n_glitch, f.n_in))
+        assert runs[0] == runs[1] == runs[2]
+        assert sum(r.glitch for r in runs[0][0]) > 0
+
+
+def test_compiled_filter_rejects_bad_input_loudly():
+    from vertex_suspension.estimation.glitch import CompiledGlitchFilter
+    f = CompiledGlitchFilter()
+    f.push(0.0, 0.1)
+    with pytest.raises(ValueError, match="does not increase"):
+        f.push(0.0, 0.1)
+    with pytest.raises(ValueError, match="non-finite"):
+        f.push(0.01, float("nan"))
+    with pytest.raises(ValueError, match="non-finite"):
+        f.push(0.01, 0.1, float("inf"))
+    assert [r.t for r in f.flush()] == [0.0]

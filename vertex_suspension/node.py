@@ -77,9 +77,12 @@ def warm_up(values: dict[str, Any]) -> None:
     g = Geometry.from_params(p)
     theta = 0.26
     d = float(g.actuator_length(theta, 0.0)[0])
+    load_cells = [c for c in names if est.config.corner(c).load_cell]
     for k in range(8):
         st = 1_000_000_000 + k * 10_000_000
         est.actuator(st, names, [d] * len(names), [0.0] * len(names))
+        for c in load_cells:                 # the load-cell update's kernel too
+            est.load_cell(c, st, 0.0)
         est.imu(st, 0.0, 0.0, 0.0, 1.0)
         est.swingarm(st, names, [theta] * len(names))
 

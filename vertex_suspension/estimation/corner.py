@@ -23,7 +23,7 @@ values come from the unscented transform of the state covariance.
 """
 from __future__ import annotations
 
-from collections import deque
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -32,7 +32,14 @@ import numpy as np
 from .. import units as u
 from ..dynamics import CornerModel, member_outputs
 from .glitch import ENCODER_LSB
-from .ukf import UnscentedFilter
+from .ukf import UnscentedFilter, _chi2_ppf
+
+try:
+    from . import fastukf as _fk
+    from .fastprocess import FastProcess as _FastProcess
+except ImportError:          # numba unavailable: the numpy path serves
+    _fk = None
+    _FastProcess = None
 
 Array = np.ndarray
 STATE = ("theta", "theta_dot", "tau", "actuator_offset")
@@ -96,40 +103,59 @@ class ActuatorInput:
 
     Reports bracketing t + lag are interpolated; past the newest report the length is
     extrapolated with the reported (or differenced) rate.
+
+    The last ``history`` reports are ``buf[:, lo:hi]`` (rows: time, length, rate), a window
+    sliding over a buffer of twice that size, so that the compiled steps
+    (:func:`.fastukf.actuator_at`) read it as it is.
     """
 
     def __init__(self, lag: float, history: int = 16):
         self.lag = lag
-        self._t: deque[float] = deque(maxlen=history)
-        self._d: deque[float] = deque(maxlen=history)
-        self._v: deque[float] = deque(maxlen=history)
+        self.history = history
+        self.buf = np.zeros((3, 2 * history))
+        self.lo = 0
+        self.hi = 0
 
     def push(self, t: float, d: float, v: float | None) -> None:
-        if v is None or not np.isfinite(v):
-            v = 0.0 if not self._t else (d - self._d[-1]) / max(t - self._t[-1], 1e-6)
-        self._t.append(t)
-        self._d.append(d)
-        self._v.append(v)
+        buf, hi = self.buf, self.hi
+        if v is None or not math.isfinite(v):
+            v = 0.0 if hi == self.lo else (d - float(buf[1, hi - 1])) / max(t - float(buf[0, hi - 1]), 1e-6)
+        if hi == buf.shape[1]:                   # slide the window back to the start
+            keep = self.history - 1
+            buf[:, :keep] = buf[:, hi - keep:hi]
+            self.lo, hi = 0, keep
+        buf[0, hi] = t
+        buf[1, hi] = d
+        buf[2, hi] = v
+        hi += 1
+        self.hi = hi
+        if hi - self.lo > self.history:
+            self.lo = hi - self.history
 
     @property
     def ready(self) -> bool:
-        return bool(self._t)
+        return self.hi > self.lo
 
     @property
     def latest_time(self) -> float:
-        return self._t[-1] if self._t else -np.inf
+        return float(self.buf[0, self.hi - 1]) if self.hi > self.lo else -np.inf
+
+    def reports(self) -> tuple[list[float], list[float], list[float]]:
+        """The reports held: times, lengths, rates (oldest first)."""
+        w = self.buf[:, self.lo:self.hi]
+        return w[0].tolist(), w[1].tolist(), w[2].tolist()
 
     def at(self, t: float) -> tuple[float, float]:
         tq = t + self.lag
-        ts = self._t
+        ts, ds, vs = self.reports()
         if tq >= ts[-1] or len(ts) == 1:
-            return self._d[-1] + self._v[-1] * (tq - ts[-1]), self._v[-1]
+            return ds[-1] + vs[-1] * (tq - ts[-1]), vs[-1]
         i = int(np.searchsorted(np.asarray(ts), tq, side="right"))
         if i == 0:
-            return self._d[0] + self._v[0] * (tq - ts[0]), self._v[0]
+            return ds[0] + vs[0] * (tq - ts[0]), vs[0]
         t0, t1 = ts[i - 1], ts[i]
         w = (tq - t0) / (t1 - t0)
-        return (1 - w) * self._d[i - 1] + w * self._d[i], (1 - w) * self._v[i - 1] + w * self._v[i]
+        return (1 - w) * ds[i - 1] + w * ds[i], (1 - w) * vs[i - 1] + w * vs[i]
 
 
 class CornerEstimator:
@@ -149,11 +175,18 @@ class CornerEstimator:
                 process = None
         self._process = process or self._numpy_process
         #: evaluate outputs, margins and regime with the compiled kernels where the process
-        #: model is the compiled nominal one (:mod:`.fastoutputs`); False: the numpy reference
+        #: model is the compiled nominal one (:mod:`.fastoutputs`, and the output frames in one
+        #: call, :func:`.fastukf.nowcast_corner`); False: the numpy reference
         self.fast_outputs = True
         s = settings
         p0 = np.diag([s.theta_sigma0**2, s.theta_dot_sigma0**2, s.tau_sigma**2, s.offset_sigma0**2])
         self.ufilter = UnscentedFilter(4, self._fx, np.zeros(4), p0, s.process_noise(0.01), gate=s.gate)
+        #: run the filter's steps through the compiled kernels (:mod:`.fastukf`): the whole
+        #: prediction in one call where the process model is the compiled nominal one;
+        #: False: the numpy reference (filterpy-based ``UnscentedFilter`` methods)
+        self.fast_filter = True
+        self._r1 = np.array([[s.encoder_sigma**2 + s.encoder_extra_sigma**2]])    # the angle's R
+        self._qpar_of: EstimatorSettings | None = None
         self.initialised = False
         self._gated = 0
         self._boost_left = 0
@@ -161,6 +194,29 @@ class CornerEstimator:
         from scipy.stats import chi2
         self._maneuver_threshold = {1: chi2.ppf(settings.maneuver_nis, 1), 2: chi2.ppf(settings.maneuver_nis, 2)}
         self.last_nis: dict[str, float] = {}
+
+    @property
+    def fast_filter(self) -> bool:
+        return self.ufilter.compiled
+
+    @fast_filter.setter
+    def fast_filter(self, on: bool) -> None:
+        from . import ukf
+        self.ufilter.compiled = bool(on) and ukf.COMPILED
+
+    @property
+    def _qpar(self) -> Array:
+        """The process-noise parameters of the compiled steps (q_theta_dot, tau_sigma,
+        tau_corr, offset_walk), following ``settings``."""
+        s = self.settings
+        if self._qpar_of is not s:
+            self._qpar_arr = np.array([s.q_theta_dot, s.tau_sigma, s.tau_corr, s.offset_walk], float)
+            self._qpar_of = s
+        return self._qpar_arr
+
+    def _fused(self) -> bool:
+        """The whole prediction (and the frames) can run as one compiled call."""
+        return _fk is not None and isinstance(self._process, _FastProcess)
 
     # -- process model ------------------------------------------------------------------------
     def _numpy_process(self, X: Array, t0: float, t1: float) -> Array:
@@ -224,7 +280,14 @@ class CornerEstimator:
         if dt > 0:
             boost = self.settings.maneuver_boost if self._boost_left > 0 else 1.0
             self._boost_left = max(self._boost_left - 1, 0)
-            ok = self.ufilter.predict(dt, Q=self.settings.process_noise(dt, boost), t0=self.t)
+            f = self.ufilter
+            if f.compiled and self._fused():
+                a = self.actuator
+                ok = f.finish_predict(*_fk.predict_corner(
+                    f.x, f.P, f.Wm, f.Wc, f.scale_sq, f.c_redraw, self._process.pv, self.t, dt, boost,
+                    self.settings.max_substep, self._qpar, a.buf, a.lo, a.hi, a.lag))
+            else:
+                ok = f.predict(dt, Q=self.settings.process_noise(dt, boost), t0=self.t)
             if not ok:
                 self.initialised = False
         self.t = t
@@ -248,26 +311,36 @@ class CornerEstimator:
 
     def add_encoder(self, t: float, theta: float, velocity: float | None = None) -> bool:
         """Update with an accepted (glitch-filtered) encoder sample; returns whether used."""
-        if not self._advance(t):
-            return False
-        if not self.initialised:
-            self._initialise(t, theta, velocity)
-            return True
         s = self.settings
+        f = self.ufilter
         use_v = s.use_velocity and velocity is not None and np.isfinite(velocity)
         r_th = s.encoder_sigma**2 + s.encoder_extra_sigma**2
         if use_v:
             z = np.array([theta, velocity])
             R = np.diag([r_th, s.velocity_sigma**2])
-            hx = lambda X: X[:, :2]  # noqa: E731
         else:
-            z, R = np.array([theta]), np.array([[r_th]])
-            hx = lambda X: X[:, :1]  # noqa: E731
-        # during a detected impulse the offset is not corrected from the encoder: the motion
-        # is the impulse's, and the SEE's kink makes the unscented correlations unreliable
-        frozen = (3,) if (self._boost_left > 0 or t < self._freeze_until) else ()
-        surprise = (self._maneuver_threshold[z.size], (3,))
-        res = self.ufilter.update_with(z, R, hx, frozen=frozen, freeze_above=surprise)
+            z = np.array([theta])
+            R = self._r1 if self._r1[0, 0] == r_th else np.array([[r_th]])
+        m = z.size                      # the measurement is the first m states: X[:, :m]
+        if (f.compiled and self.initialised and self.t is not None and 0.0 < t - self.t <= s.max_predict
+                and self.actuator.ready and self._fused() and math.isfinite(theta)
+                and (not use_v or math.isfinite(velocity))):
+            # prediction and update in one compiled call (the same steps as below)
+            res = self._step(t, z, R, m)
+            if res is None:             # the prediction failed: start again from this sample
+                self._initialise(t, theta, velocity)
+                return True
+        else:
+            if not self._advance(t):
+                return False
+            if not self.initialised:
+                self._initialise(t, theta, velocity)
+                return True
+            # during a detected impulse the offset is not corrected from the encoder: the motion
+            # is the impulse's, and the SEE's kink makes the unscented correlations unreliable
+            frozen = (3,) if (self._boost_left > 0 or t < self._freeze_until) else ()
+            surprise = (self._maneuver_threshold[m], (3,))
+            res = f.update_states(z, R, m, frozen=frozen, freeze_above=surprise)
         if not res.accepted and res.reason == "innovation gate":
             self._gated += 1
             if self._gated >= s.recover_after:
@@ -278,11 +351,11 @@ class CornerEstimator:
                 # uncertainty grows less, so that it re-learns once the corner is quiet again
                 scale = np.sqrt(np.array([s.recover_inflation] * 3 + [s.recover_offset_inflation]))
                 self.ufilter.P = self.ufilter.P * np.outer(scale, scale)
-                self.ufilter.sigmas_f = self.ufilter.points_fn.sigma_points(self.ufilter.x, self.ufilter.P)
-                res = self.ufilter.update_with(z, R, hx, gate=False, frozen=(3,))
+                self.ufilter.sigmas_f = self.ufilter.draw_sigmas()
+                res = self.ufilter.update_states(z, R, m, gate=False, frozen=(3,))
         if res.accepted:
             self._gated = 0
-        if np.isfinite(res.nis) and res.nis > self._maneuver_threshold[z.size]:
+        if math.isfinite(res.nis) and res.nis > self._maneuver_threshold[m]:
             # an impulse the torque model did not expect: open up tau and b for a few steps
             # (adaptive process noise, "manoeuvre detection")
             self._boost_left = s.maneuver_steps
@@ -291,6 +364,28 @@ class CornerEstimator:
         self.last_nis["encoder"] = res.nis
         return res.accepted
 
+    def _step(self, t: float, z: Array, R: Array, m: int):
+        """``_advance(t)`` and the encoder update of :meth:`add_encoder` as one compiled call
+        (:func:`.fastukf.step_corner`); None where the prediction failed (the filter was
+        re-initialised, as by ``_advance``)."""
+        s, f, a = self.settings, self.ufilter, self.actuator
+        dt = t - self.t
+        boost = s.maneuver_boost if self._boost_left > 0 else 1.0
+        self._boost_left = max(self._boost_left - 1, 0)
+        frozen = (3,) if (self._boost_left > 0 or t < self._freeze_until) else ()
+        surprise = float(self._maneuver_threshold[m])
+        pst, ust, nis, x, P, sig, pack = _fk.step_corner(
+            f.x, f.P, f.Wm, f.Wc, f.scale_sq, f.c_redraw, self._process.pv, self.t, dt, boost, s.max_substep,
+            self._qpar, a.buf, a.lo, a.hi, a.lag, m, z, R, _chi2_ppf(f.gate, m), surprise,
+            f._mask(frozen), f._mask((3,)))
+        self.t = t
+        if pst != _fk.OK:
+            if not f.finish_predict(pst, x, P, sig):
+                self.initialised = False
+                return None
+            return f.update_states(z, R, m, frozen=frozen, freeze_above=(surprise, (3,)))   # repaired P
+        return f.finish_step(z, ust, nis, x, P, sig, pack)
+
     def add_load_cell(self, t: float, force: float) -> bool:
         if not self.model.params.load_cell:
             self.ufilter.counts["rejected:no load cell on this corner"] += 1
@@ -298,18 +393,26 @@ class CornerEstimator:
         if not self._advance(t) or not self.initialised:
             return False
         s = self.settings
-        res = self.ufilter.update_with(np.array([force]), np.array([[s.load_cell_sigma**2]]),
-                                       lambda X: self._see_force(X)[:, None])
+        f = self.ufilter
+        pv = self.fast_pv()
+        if f.compiled and pv is not None and math.isfinite(force):
+            # the member force at the sigma points and the update in one compiled call
+            z, a = np.array([float(force)]), self.actuator
+            res = f.finish_update(z, *_fk.update_member_force(
+                f.sigmas_f, f.x, f.P, f.Wm, f.Wc, pv, self.t, a.buf, a.lo, a.hi, a.lag, z,
+                np.array([[s.load_cell_sigma**2]]), _chi2_ppf(f.gate, 1), f.c_redraw, f._mask(())))
+        else:
+            res = f.update_with(np.array([force]), np.array([[s.load_cell_sigma**2]]),
+                                lambda X: self._see_force(X)[:, None])
         self.last_nis["load_cell"] = res.nis
         return res.accepted
 
     # -- outputs ----------------------------------------------------------------------------------
     def fast_pv(self) -> Array | None:
         """The packed parameters of the compiled path, or None where the numpy path serves."""
-        if not self.fast_outputs:
+        if not self.fast_outputs or _FastProcess is None:     # numba unavailable: no compiled path
             return None
-        from .fastprocess import FastProcess
-        return self._process.pv if isinstance(self._process, FastProcess) else None
+        return self._process.pv if isinstance(self._process, _FastProcess) else None
 
     def _fast_eval(self, pv: Array, X: Array, strap: float = np.nan) -> Array:
         from .fastoutputs import evaluate
@@ -352,6 +455,33 @@ class CornerEstimator:
         P = (d.T * f.Wc) @ d + self.settings.process_noise(t - self.t)
         return x, 0.5 * (P + P.T)
 
+    def nowcast_into(self, t: float, ok: bool, j: int, nc: int, V: Array, SG: Array, VALID: Array,
+                     strap: float, mset: Array) -> bool | None:
+        """The compiled output frames of this corner at t: :meth:`predicted`, :meth:`_estimate`
+        and :func:`~.margins.corner_margins` (tension rating ``strap``; ``mset`` =
+        (max_theta_sigma, max_force_sigma, max_moment_sigma)) in one call
+        (:func:`.fastukf.nowcast_corner`), written as corner j of nc into the frame buffers of
+        :meth:`~.vehicle_estimator.VehicleEstimator.frames`; ``ok``: the corner's data are not
+        stale. Returns whether there is an estimate (False: the entries stay invalid), or None
+        where the compiled path does not serve (``fast_outputs`` off, or a model the compiled
+        path does not cover): the caller then uses the numpy reference."""
+        if not (self.fast_outputs and self._fused()):
+            return None
+        if not self.initialised or self.t is None or t < self.t:
+            return False
+        f, a, p = self.ufilter, self.actuator, self.model.params
+        st = _fk.nowcast_corner(f.x, f.P, f.Wm, f.Wc, f.scale_sq, self._process.pv, self.t, t,
+                                self.settings.max_substep, self._qpar, a.buf, a.lo, a.hi, a.lag,
+                                p.sea.actuator_force_rating, strap, p.rover.swingarm_range[0], mset,
+                                ok, j, nc, V, SG, VALID)
+        if st == _fk.OK:
+            return True
+        if st == _fk.PROCESS_NONFINITE:          # predicted() returns None
+            return False
+        if st == _fk.SIGMA_NOT_PD:               # the reference's sigma points raise these
+            raise np.linalg.LinAlgError("covariance is not positive definite")
+        raise ValueError("array must not contain infs or NaNs")
+
     def nowcast(self, t: float) -> CornerEstimate | None:
         pred = self.predicted(t)
         if pred is None:
@@ -360,6 +490,20 @@ class CornerEstimator:
 
     def _estimate(self, t: float, x: Array, P: Array) -> CornerEstimate:
         f = self.ufilter
+        pv = self.fast_pv()
+        if pv is not None and _fk is not None:
+            # sigma points, outputs, their means and one-sigma values, regime: one compiled call
+            a, p = self.actuator, self.model.params
+            st, out = _fk.estimate_corner(np.asarray(x, float), np.asarray(P, float), f.Wm, f.Wc, f.scale_sq, pv,
+                                          t, a.buf, a.lo, a.hi, a.lag, p.sea.actuator_force_rating,
+                                          p.rover.swingarm_range[0])
+            if st == _fk.SIGMA_NOT_PD:           # the reference's sigma points raise these
+                raise np.linalg.LinAlgError("covariance is not positive definite")
+            if st != _fk.OK:
+                raise ValueError("array must not contain infs or NaNs")
+            v = out.tolist()
+            return CornerEstimate(t, dict(zip(OUTPUTS, v[:10])), dict(zip(OUTPUTS, v[10:20])), int(v[20]), True, "",
+                                  x.copy(), P.copy(), self.last_nis.get("encoder", float("nan")))
         saved = self.t
         self.t = t                      # the outputs read the actuator input at t
         try:

@@ -15,9 +15,19 @@ streams whose value lies near the true signal and trends with it. Two filters:
   neighbours (two each side, end points kept).
 
 Both report every sample as used or rejected: nothing is dropped silently.
+
+Speed: :class:`CompiledGlitchFilter` (what :func:`make_glitch_filter` gives where numba is
+available, and what the estimator's pipelines use) runs each push or flush as one compiled call
+on the same state held in two small arrays. :class:`StreamingGlitchFilter` decides a window in
+one compiled call too (:func:`_decide_window`) and keeps the residuals' running median in a
+sorted list. Both are built from the same compiled fits as the per-fit code, so their decisions
+and residuals are those of the filter as first written (:meth:`StreamingGlitchFilter._decide_reference`:
+per-fit calls and ``np.median``) bit for bit; ``test/test_glitch.py`` checks it.
 """
 from __future__ import annotations
 
+import bisect
+import math
 from collections import deque
 from dataclasses import dataclass
 from typing import Deque, NamedTuple, Optional
@@ -125,9 +135,180 @@ try:
     def _ssr(ts: np.ndarray, xs: np.ndarray) -> float:
         """Residual sum of squares of the local quadratic (linear below four points) fit."""
         return float(_ssr_nb(ts, xs))
+
+    @_fast._jit()
+    def _decide_window(ts, xs, ic):
+        """The fits of :meth:`StreamingGlitchFilter._decide_reference` in one call: ``ts, xs``
+        are the window's points (past, candidate at index ``ic``, future). With five points or
+        more the suspect is the candidate or a future point whose removal leaves the smallest
+        residual sum (the first such); returns the prediction at the candidate's time, and its
+        noise gain, from the points other than the candidate and the suspect."""
+        n = ts.size
+        best = ic
+        best_ssr = np.inf
+        rt = np.empty(max(n - 1, 1))
+        rx = np.empty(max(n - 1, 1))
+        if n >= 5:
+            for q in range(ic, n):
+                k = 0
+                for i in range(n):
+                    if i != q:
+                        rt[k] = ts[i]
+                        rx[k] = xs[i]
+                        k += 1
+                ssr = _ssr_nb(rt[:n - 1].copy(), rx[:n - 1].copy())
+                if ssr < best_ssr:
+                    best, best_ssr = q, ssr
+        k = 0
+        for i in range(n):
+            if i != ic and i != best:
+                rt[k] = ts[i]
+                rx[k] = xs[i]
+                k += 1
+        return _fit_predict_nb(rt[:k].copy(), rx[:k].copy(), ts[ic])
+
+    @_fast._jit()
+    def _accept_nb(F, I, H, t, x, r):
+        """_accept: the last three accepted samples and the residual history (ring of H, with
+        its absolute values kept sorted for the median; NaN ones counted apart)."""
+        na = I[0]
+        if na == 3:
+            for q in range(2):
+                F[q] = F[q + 1]
+                F[3 + q] = F[4 + q]
+            na = 2
+        F[na] = t
+        F[3 + na] = x
+        I[0] = na + 1
+        if H == 0:
+            return
+        res0, srt0 = 18, 18 + H
+        head, nres = I[2], I[3]
+        if nres == H:                        # the oldest residual leaves
+            old = abs(F[res0 + head])
+            if old != old:
+                I[5] -= 1
+            else:
+                ns = I[4]
+                i = 0
+                while F[srt0 + i] < old:
+                    i += 1
+                for q in range(i, ns - 1):
+                    F[srt0 + q] = F[srt0 + q + 1]
+                I[4] = ns - 1
+            F[res0 + head] = r
+            I[2] = (head + 1) % H
+        else:
+            F[res0 + (head + nres) % H] = r
+            I[3] = nres + 1
+        a = abs(r)
+        if a != a:
+            I[5] += 1
+        else:
+            ns = I[4]
+            i = ns                           # insort (right)
+            while i > 0 and F[srt0 + i - 1] > a:
+                F[srt0 + i] = F[srt0 + i - 1]
+                i -= 1
+            F[srt0 + i] = a
+            I[4] = ns + 1
+
+    @_fast._jit()
+    def _threshold_nb(F, I, H, k, floor, lsb10):
+        n = I[3]
+        if n >= 5:
+            if I[5] > 0:
+                med = np.nan
+            else:
+                srt0 = 18 + H
+                med = F[srt0 + n // 2] if n % 2 else (F[srt0 + n // 2 - 1] + F[srt0 + n // 2]) / 2.0
+            scale = 1.4826 * med
+            v = k * scale
+            return floor if floor > v else v         # Python's max(v, floor), NaN included
+        return lsb10 if lsb10 > floor else floor     # max(floor, lsb10)
+
+    @_fast._jit()
+    def _push_nb(F, I, H, t, x, v, hv, lookahead, k, floor, max_gap, lsb10, flush, out):
+        """StreamingGlitchFilter.push (flush: .flush) on the state arrays F, I: returns the
+        number of released samples, written as rows (t, x, v, has v, glitch, residual) of out."""
+        if not flush:
+            npd = I[1]
+            F[6 + npd] = t
+            F[9 + npd] = x
+            F[12 + npd] = v
+            F[15 + npd] = hv
+            I[1] = npd + 1
+            limit = lookahead
+        else:
+            limit = 0
+        count = 0
+        ts = np.empty(6)
+        xs = np.empty(6)
+        while I[1] > limit:
+            ct, cx, cv, chv = F[6], F[9], F[12], F[15]
+            npd = I[1] - 1
+            for q in range(npd):
+                F[6 + q] = F[7 + q]
+                F[9 + q] = F[10 + q]
+                F[12 + q] = F[13 + q]
+                F[15 + q] = F[16 + q]
+            I[1] = npd
+            # neighbours must not straddle a dropout
+            na = I[0]
+            first = na
+            prev = ct
+            for q in range(na - 1, -1, -1):
+                if prev - F[q] > max_gap:
+                    break
+                first = q
+                prev = F[q]
+            nfut = 0
+            prev = ct
+            for q in range(npd):
+                if F[6 + q] - prev > max_gap:
+                    break
+                nfut += 1
+                prev = F[6 + q]
+            npast = na - first
+            out[count, 0] = ct
+            out[count, 1] = cx
+            out[count, 2] = cv
+            out[count, 3] = chv
+            if npast + nfut < 2:
+                out[count, 4] = 0.0
+                out[count, 5] = 0.0
+                _accept_nb(F, I, H, ct, cx, 0.0)
+                count += 1
+                continue
+            m = 0
+            for q in range(first, na):
+                ts[m] = F[q]
+                xs[m] = F[3 + q]
+                m += 1
+            ts[m] = ct
+            xs[m] = cx
+            m += 1
+            for q in range(nfut):
+                ts[m] = F[6 + q]
+                xs[m] = F[9 + q]
+                m += 1
+            pred, gain = _decide_window(ts[:m].copy(), xs[:m].copy(), npast)
+            r = cx - pred
+            thr = _threshold_nb(F, I, H, k, floor, lsb10)
+            out[count, 5] = r
+            if abs(r) > thr * math.sqrt((1.0 + gain) / 1.5):
+                I[6] += 1
+                out[count, 4] = 1.0
+            else:
+                out[count, 4] = 0.0
+                _accept_nb(F, I, H, ct, cx, r)
+            count += 1
+        return count
 except ImportError:        # numba unavailable: the numpy versions serve
     _fit_predict = _fit_predict_np
     _ssr = _ssr_np
+    _decide_window = None
+    _push_nb = None
 
 
 class StreamingGlitchFilter:
@@ -152,6 +333,10 @@ class StreamingGlitchFilter:
         self._pending: Deque[_Sample] = deque()
         self._accepted: Deque[_Sample] = deque(maxlen=3)
         self._resid: Deque[float] = deque(maxlen=history)
+        self._sorted: list[float] = []          # |residuals| held, sorted (NaN ones counted apart)
+        self._n_nan = 0
+        #: the window's fits in one compiled call (False: the per-fit reference)
+        self.compiled = _decide_window is not None
         self.n_in = 0
         self.n_glitch = 0
         self._last_t = -np.inf
@@ -164,6 +349,8 @@ class StreamingGlitchFilter:
         self._pending.clear()
         self._accepted.clear()
         self._resid.clear()
+        self._sorted.clear()
+        self._n_nan = 0
         self._last_t = -np.inf
 
     def push(self, t: float, x: float, v: float | None = None) -> list[Released]:
@@ -172,7 +359,7 @@ class StreamingGlitchFilter:
         Raises ValueError for a non-finite value or a time that does not increase: those
         are the caller's to reject and count before they reach the filter.
         """
-        if not (np.isfinite(t) and np.isfinite(x)) or (v is not None and not np.isfinite(v)):
+        if not (math.isfinite(t) and math.isfinite(x)) or (v is not None and not math.isfinite(v)):
             raise ValueError("non-finite sample")
         if t <= self._last_t:
             raise ValueError("sample time does not increase")
@@ -207,6 +394,19 @@ class StreamingGlitchFilter:
             prev_t = s.t
         if len(past) + len(fut) < 2:
             return self._accept(c, 0.0)
+        if self.compiled:
+            pts = past + [c] + fut
+            pred, gain = _decide_window(np.array([p.t for p in pts]), np.array([p.x for p in pts]), len(past))
+        else:
+            pred, gain = self._fit_reference(c, past, fut)
+        r = c.x - pred
+        if abs(r) > self._threshold() * math.sqrt((1.0 + gain) / 1.5):
+            self.n_glitch += 1
+            return Released(c.t, c.x, c.v, True, r)
+        return self._accept(c, r)
+
+    @staticmethod
+    def _fit_reference(c: _Sample, past: list[_Sample], fut: list[_Sample]) -> tuple[float, float]:
         # At most one spurious sample fits in the window. Of the candidate and its two
         # successors, the outlier is the one whose removal leaves the others best fitted
         # (smallest residual sum); the candidate is rejected when it is that one and lies
@@ -223,23 +423,131 @@ class StreamingGlitchFilter:
                 if ssr < best_ssr:
                     best_q, best_ssr = q, ssr
         rest = [p for p in allpts if p is not c and (p is not best_q or best_q is c)]
-        pred, gain = _fit_predict(np.array([p.t for p in rest]), np.array([p.x for p in rest]), c.t)
+        return _fit_predict(np.array([p.t for p in rest]), np.array([p.x for p in rest]), c.t)
+
+    def _decide_reference(self, c: _Sample, future: list[_Sample]) -> Released:
+        """The decision as first written (per-fit calls, ``np.median`` of the residuals); the
+        tests check :meth:`_decide` against it."""
+        past: list[_Sample] = []
+        prev_t = c.t
+        for s in reversed(self._accepted):
+            if prev_t - s.t > self.max_gap:
+                break
+            past.insert(0, s)
+            prev_t = s.t
+        fut = []
+        prev_t = c.t
+        for s in future:
+            if s.t - prev_t > self.max_gap:
+                break
+            fut.append(s)
+            prev_t = s.t
+        if len(past) + len(fut) < 2:
+            return self._accept(c, 0.0)
+        pred, gain = self._fit_reference(c, past, fut)
         r = c.x - pred
-        if abs(r) > self._threshold() * np.sqrt((1.0 + gain) / 1.5):
+        if len(self._resid) >= 5:
+            thr = max(self.k * 1.4826 * float(np.median(np.abs(self._resid))), self.floor)
+        else:
+            thr = max(self.floor, 10.0 * ENCODER_LSB)
+        if abs(r) > thr * np.sqrt((1.0 + gain) / 1.5):
             self.n_glitch += 1
             return Released(c.t, c.x, c.v, True, r)
         return self._accept(c, r)
 
     def _threshold(self) -> float:
-        if len(self._resid) >= 5:
-            scale = 1.4826 * float(np.median(np.abs(self._resid)))
+        n = len(self._resid)
+        if n >= 5:
+            # np.median(np.abs(self._resid)), from the sorted list
+            if self._n_nan:
+                med = math.nan
+            else:
+                srt = self._sorted
+                med = srt[n // 2] if n % 2 else (srt[n // 2 - 1] + srt[n // 2]) / 2.0
+            scale = 1.4826 * med
             return max(self.k * scale, self.floor)
         return max(self.floor, 10.0 * ENCODER_LSB)
 
     def _accept(self, c: _Sample, r: float) -> Released:
         self._accepted.append(c)
-        self._resid.append(r)
+        res = self._resid
+        if res.maxlen is not None and 0 < res.maxlen == len(res):
+            self._forget(abs(res[0]))
+        res.append(r)
+        a = abs(r)
+        if a != a:
+            self._n_nan += 1
+        else:
+            bisect.insort(self._sorted, a)
         return Released(c.t, c.x, c.v, False, r)
+
+    def _forget(self, a: float) -> None:
+        if a != a:
+            self._n_nan -= 1
+        else:
+            del self._sorted[bisect.bisect_left(self._sorted, a)]
+
+
+class CompiledGlitchFilter(StreamingGlitchFilter):
+    """:class:`StreamingGlitchFilter` with each push decided in one compiled call
+    (:func:`_push_nb`): the same state (the pending samples, the last three accepted ones, the
+    residual history and its sorted absolute values) held in two small arrays. The decisions
+    and residuals are the reference class's bit for bit (``test/test_glitch.py``).
+    """
+
+    def __init__(self, *args, **kwargs):
+        if _push_nb is None:
+            raise ImportError("numba is not available")
+        super().__init__(*args, **kwargs)
+        self._H = int(self._resid.maxlen or 0)
+        self._F = np.zeros(18 + 2 * self._H)
+        self._I = np.zeros(7, np.int64)
+        self._out = np.zeros((3, 6))
+        self._thr10 = 10.0 * ENCODER_LSB
+
+    @property
+    def n_glitch(self) -> int:  # type: ignore[override]
+        return int(self._I[6]) if hasattr(self, "_I") else self._n_glitch0
+
+    @n_glitch.setter
+    def n_glitch(self, value: int) -> None:
+        if hasattr(self, "_I"):
+            self._I[6] = value
+        else:
+            self._n_glitch0 = value
+
+    def reset(self) -> None:
+        super().reset()
+        glitches = self.n_glitch
+        self._F[:] = 0.0
+        self._I[:] = 0
+        self.n_glitch = glitches
+
+    def _released(self, n: int) -> list[Released]:
+        rows = self._out[:n].tolist()
+        return [Released(t, x, v if hv else None, g != 0.0, r) for t, x, v, hv, g, r in rows]
+
+    def push(self, t: float, x: float, v: float | None = None) -> list[Released]:
+        if not (math.isfinite(t) and math.isfinite(x)) or (v is not None and not math.isfinite(v)):
+            raise ValueError("non-finite sample")
+        if t <= self._last_t:
+            raise ValueError("sample time does not increase")
+        self._last_t = t
+        self.n_in += 1
+        n = _push_nb(self._F, self._I, self._H, float(t), float(x), 0.0 if v is None else float(v),
+                     0.0 if v is None else 1.0, self.lookahead, float(self.k), float(self.floor),
+                     float(self.max_gap), self._thr10, False, self._out)
+        return self._released(n) if n else []
+
+    def flush(self) -> list[Released]:
+        n = _push_nb(self._F, self._I, self._H, 0.0, 0.0, 0.0, 0.0, self.lookahead, float(self.k),
+                     float(self.floor), float(self.max_gap), self._thr10, True, self._out)
+        return self._released(n)
+
+
+def make_glitch_filter(**kw) -> StreamingGlitchFilter:
+    """The compiled filter where numba is available, else :class:`StreamingGlitchFilter`."""
+    return CompiledGlitchFilter(**kw) if _push_nb is not None else StreamingGlitchFilter(**kw)
 
 
 def stream_filter(t: np.ndarray, x: np.ndarray, v: np.ndarray | None = None, **kw) -> np.ndarray:

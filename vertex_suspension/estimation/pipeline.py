@@ -13,6 +13,7 @@ the filter never steps backwards.
 from __future__ import annotations
 
 import heapq
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from ..dynamics import CornerModel
 from .corner import CornerEstimate, CornerEstimator, EstimatorSettings
-from .glitch import StreamingGlitchFilter
+from .glitch import make_glitch_filter
 
 
 @dataclass
@@ -40,7 +41,7 @@ class CornerPipeline:
     def _new(self) -> None:
         s = self.settings
         self.estimator = CornerEstimator(self.model, s.estimator)
-        self.glitch = StreamingGlitchFilter(lookahead=s.glitch_lookahead, k=s.glitch_k)
+        self.glitch = make_glitch_filter(lookahead=s.glitch_lookahead, k=s.glitch_k)
         self._queue: list[tuple[float, int, float]] = []      # (t, seq, force)
         self._seq = 0
         self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
@@ -55,7 +56,13 @@ class CornerPipeline:
         self._new()
 
     def _check(self, stream: str, t: float, *values: float | None) -> bool:
-        if not np.isfinite(t) or any(v is not None and not np.isfinite(v) for v in values):
+        finite = math.isfinite(t)
+        if finite:
+            for v in values:
+                if v is not None and not math.isfinite(v):
+                    finite = False
+                    break
+        if not finite:
             self.counts[f"{stream}:rejected:non-finite"] += 1
             return False
         if t <= self._last[stream]:

@@ -16,7 +16,9 @@ larger uncertainty), so that a message is stamped with the time it describes.
 """
 from __future__ import annotations
 
+import math
 from collections import Counter
+from itertools import repeat
 from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
@@ -27,11 +29,36 @@ from ..params import CORNER_NAMES, VertexConfig
 from .corner import OUTPUTS
 from .margins import MARGINS, MarginSettings, corner_margins
 from .pipeline import CornerPipeline, PipelineSettings
-from .vehicle import centre_of_mass, contact_point, force_angle, gravity_in_body, load_shares, roll_pitch_from_quaternion
+from .vehicle import VehicleGeometry
 
 STATE_QUANTITIES = ("theta", "theta_dot", "phi", "phi_dot", "tau", "actuator_offset")
 FORCE_QUANTITIES = ("see_force", "go_force", "actuator_force", "wheel_load")
 TOPICS = ("estimates", "forces", "margins", "regime", "vehicle")
+
+
+_N_EST, _N_FORCE, _N_MARGIN = len(STATE_QUANTITIES), len(FORCE_QUANTITIES), len(MARGINS)
+_PER_CORNER = _N_EST + _N_FORCE + _N_MARGIN + 1
+
+
+def _corner_reference(est, t: float, ok: bool, j: int, nc: int, V: np.ndarray, SG: np.ndarray,
+                      VALID: np.ndarray, settings: MarginSettings) -> bool:
+    """Corner j's entries of the frame buffers by the numpy reference: ``predicted(t)``,
+    ``_estimate`` and ``corner_margins`` on that one prediction. False: no estimate."""
+    pred = est.predicted(t)
+    if pred is None:
+        return False
+    e = est._estimate(t, *pred)
+    e0, f0 = _N_EST * j, _N_EST * nc + _N_FORCE * j
+    m0, r0 = (_N_EST + _N_FORCE) * nc + _N_MARGIN * j, (_N_EST + _N_FORCE + _N_MARGIN) * nc + j
+    for base, qs in ((e0, STATE_QUANTITIES), (f0, FORCE_QUANTITIES)):
+        for k, q in enumerate(qs):
+            V[base + k], SG[base + k], VALID[base + k] = e.values[q], e.sigmas[q], ok
+    V[r0], VALID[r0] = float(e.regime), ok
+    m = corner_margins(est, t, settings, pred=pred)
+    if m is not None:
+        for k, q in enumerate(MARGINS):
+            V[m0 + k], SG[m0 + k], VALID[m0 + k] = m.values[q], m.sigmas[q], ok and m.valid[q]
+    return True
 
 
 @dataclass
@@ -65,6 +92,7 @@ class VehicleEstimator:
         self.corner_names = [c for c in (corners or CORNER_NAMES) if c in config.corners]
         self.counts: Counter[str] = Counter()
         self.resets: list[str] = []
+        self._known = frozenset(self.corner_names)
         self._build()
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -77,6 +105,25 @@ class VehicleEstimator:
         self._last_data = {c: {"encoder": None, "actuator": None} for c in self.corner_names}
         self._attitude: tuple[float, float] | None = None
         self._attitude_stamp: int | None = None
+        self._layout()
+
+    def _layout(self) -> None:
+        """The constant parts of the frames: names, buffer spans, margin limits."""
+        cs = self.corner_names
+        nc = len(cs)
+        self._names = {"estimates": [f"{c}/{q}" for c in cs for q in STATE_QUANTITIES],
+                       "forces": [f"{c}/{q}" for c in cs for q in FORCE_QUANTITIES],
+                       "margins": [f"{c}/{q}" for c in cs for q in MARGINS],
+                       "regime": [f"{c}/regime" for c in cs]}
+        ends = np.cumsum([0, _N_EST * nc, _N_FORCE * nc, _N_MARGIN * nc, nc])
+        self._spans = [(int(ends[k]), int(ends[k + 1])) for k in range(4)]
+        self._sg_template = np.full(_PER_CORNER * nc, np.nan)
+        self._sg_template[self._spans[3][0]:] = 0.0          # the regime's sigma is 0
+        self._mset_of = None                                   # margin limits, from settings.margins
+        #: the corners' constant vehicle geometry (tip-over margin, load shares)
+        self.vehicle_geometry = VehicleGeometry({c: self.config.corner(c) for c in cs})
+        self._vehicle_names = ["vehicle/tipover_margin"] + [f"vehicle/load_share/{c}" for c in cs]
+        self._theta_mid = {c: float(np.mean(self.config.corner(c).rover.swingarm_range)) for c in cs}
 
     def reset(self, reason: str = "requested") -> None:
         self.counts[f"reset:{reason}"] += 1
@@ -112,13 +159,27 @@ class VehicleEstimator:
             if a is not None and len(a) not in (0, n):
                 self.counts[f"{stream}:rejected:mismatched array lengths"] += 1
                 return None
+        if self._known.issuperset(names):
+            # every name known (the usual message): the same rows, column by column
+            cols = [repeat(None, n) if (a is None or len(a) == 0) else
+                    (a.tolist() if type(a) is np.ndarray and a.dtype == np.float64 and a.ndim == 1
+                     else [float(v) for v in a]) for a in arrays]
+            out = []
+            for name, *vals in zip(names, *cols):
+                for v in vals:
+                    if v is not None and not math.isfinite(v):
+                        self.counts[f"{stream}:rejected:non-finite"] += 1
+                        break
+                else:
+                    out.append((name, tuple(vals)))
+            return out
         out = []
         for i, name in enumerate(names):
             if name not in self.pipelines:
                 self.counts[f"{stream}:rejected:unknown name"] += 1
                 continue
             vals = tuple(None if (a is None or len(a) == 0) else float(a[i]) for a in arrays)
-            if any(v is not None and not np.isfinite(v) for v in vals):
+            if any(v is not None and not math.isfinite(v) for v in vals):
                 self.counts[f"{stream}:rejected:non-finite"] += 1
                 continue
             out.append((name, vals))
@@ -154,7 +215,7 @@ class VehicleEstimator:
         if not self._admit("imu", stamp_ns):
             return
         try:
-            self._attitude = roll_pitch_from_quaternion(qx, qy, qz, qw)
+            self._attitude = self.vehicle_geometry.roll_pitch(qx, qy, qz, qw)
         except ValueError:
             self.counts["imu:rejected:invalid quaternion"] += 1
             return
@@ -189,57 +250,61 @@ class VehicleEstimator:
         return ""
 
     def frames(self, stamp_ns: int) -> list[Frame]:
-        """The output frames at ``stamp_ns`` (every corner; invalid where it cannot say)."""
+        """The output frames at ``stamp_ns`` (every corner; invalid where it cannot say).
+
+        The values, one-sigma values and validity flags of the corner topics are filled into
+        three flat buffers (topic by topic: estimates, forces, margins, regime; corner by corner
+        inside each), by the compiled :meth:`~.corner.CornerEstimator.nowcast_into` or, where
+        that does not serve, by the numpy reference (:func:`_corner_reference`); the frames'
+        lists are slices of those buffers."""
         t = self._t(stamp_ns)
-        f = {k: Frame(k, stamp_ns, [], [], [], []) for k in TOPICS}
-        thetas: dict[str, float] = {}
-        for c in self.corner_names:
+        nc = len(self.corner_names)
+        V = np.full(_PER_CORNER * nc, np.nan)
+        SG = self._sg_template.copy()
+        VALID = np.zeros(_PER_CORNER * nc, np.bool_)
+        ms = self.settings.margins
+        if self._mset_of is not ms:
+            self._mset = np.array([ms.max_theta_sigma, ms.max_force_sigma, ms.max_moment_sigma], float)
+            self._mset_of = ms
+        mset = self._mset
+        has = []
+        for j, c in enumerate(self.corner_names):
             est = self.pipelines[c].estimator
-            stale = self._stale(c, stamp_ns)
+            ok = not self._stale(c, stamp_ns)
             # one prediction to t serves the nowcast and the margins
-            pred = est.predicted(t) if est.initialised and est.t is not None and t >= est.t else None
-            e = est._estimate(t, *pred) if pred is not None else None
-            ok = e is not None and not stale
-            for topic, qs in (("estimates", STATE_QUANTITIES), ("forces", FORCE_QUANTITIES)):
-                for q in qs:
-                    f[topic].names.append(f"{c}/{q}")
-                    f[topic].values.append(e.values[q] if e else float("nan"))
-                    f[topic].sigmas.append(e.sigmas[q] if e else float("nan"))
-                    f[topic].valid.append(bool(ok))
-            f["regime"].names.append(f"{c}/regime")
-            f["regime"].values.append(float(e.regime) if e else float("nan"))
-            f["regime"].sigmas.append(0.0)
-            f["regime"].valid.append(bool(ok))
-            m = corner_margins(est, t, self.settings.margins, pred=pred) if e is not None else None
-            for q in MARGINS:
-                f["margins"].names.append(f"{c}/{q}")
-                f["margins"].values.append(m.values[q] if m else float("nan"))
-                f["margins"].sigmas.append(m.sigmas[q] if m else float("nan"))
-                f["margins"].valid.append(bool(ok and m is not None and m.valid[q]))
-            if ok and e is not None:
-                thetas[c] = e.values["theta"]
-        self._vehicle_frame(f["vehicle"], stamp_ns, thetas)
-        return [f[k] for k in TOPICS]
+            if not (est.initialised and est.t is not None and t >= est.t):
+                continue
+            got = est.nowcast_into(t, ok, j, nc, V, SG, VALID, ms.strap_tension_rating, mset)
+            if got is None:
+                got = _corner_reference(est, t, ok, j, nc, V, SG, VALID, ms)
+            if got and ok:
+                has.append((c, j))
+        vals, sigs, valid = V.tolist(), SG.tolist(), VALID.tolist()
+        thetas = {c: vals[_N_EST * j] for c, j in has}
+        out = []
+        for topic, (a, b) in zip(TOPICS, self._spans):
+            out.append(Frame(topic, stamp_ns, list(self._names[topic]), vals[a:b], sigs[a:b], valid[a:b]))
+        veh = Frame("vehicle", stamp_ns, [], [], [], [])
+        self._vehicle_frame(veh, stamp_ns, thetas)
+        out.append(veh)
+        return out
 
     def _vehicle_frame(self, frame: Frame, stamp_ns: int, thetas: dict[str, float]) -> None:
         att_ok = (self._attitude is not None and self._attitude_stamp is not None
                   and (stamp_ns - self._attitude_stamp) * 1e-9 <= self.settings.imu_timeout)
         value, ok = float("nan"), False
         if att_ok and len(thetas) >= 3:
-            p0 = self.config.corner(self.corner_names[0])
-            contacts = {c: contact_point(self.config.corner(c), c, th) for c, th in thetas.items()}
-            g = gravity_in_body(*self._attitude, p0.rover.g)  # type: ignore[misc]
-            tip = force_angle(contacts, centre_of_mass(p0), g * p0.rover.total_mass)
-            value, ok = tip.margin, True
-        frame.names.append("vehicle/tipover_margin")
+            r0 = self.config.corner(self.corner_names[0]).rover
+            value = self.vehicle_geometry.tipover_margin(thetas, *self._attitude, r0.g, r0.total_mass)  # type: ignore[misc]
+            ok = True
+        att_ok = bool(att_ok)
+        frame.names.extend(self._vehicle_names)
         frame.values.append(value)
+        frame.values.extend([self.pipelines[c].model.params.load_share for c in self.corner_names])
         frame.sigmas.append(self.settings.imu_sigma if ok else float("nan"))
+        frame.sigmas.extend([0.0] * len(self.corner_names))
         frame.valid.append(ok)
-        for c in self.corner_names:
-            frame.names.append(f"vehicle/load_share/{c}")
-            frame.values.append(self.pipelines[c].model.params.load_share)
-            frame.sigmas.append(0.0)
-            frame.valid.append(bool(att_ok))
+        frame.valid.extend([att_ok] * len(self.corner_names))
 
     def _update_load_shares(self) -> None:
         """Attitude-dependent load share of each corner (rebuilds a corner model if it moved)."""
@@ -248,16 +313,14 @@ class VehicleEstimator:
         thetas = {}
         for c in self.corner_names:
             est = self.pipelines[c].estimator
-            thetas[c] = float(est.ufilter.x[0]) if est.initialised else float(np.mean(self.config.corner(c).rover.swingarm_range))
-        p0 = self.config.corner(self.corner_names[0])
-        contacts = {c: contact_point(self.config.corner(c), c, th) for c, th in thetas.items()}
-        shares = load_shares(contacts, centre_of_mass(p0), gravity_in_body(*self._attitude, p0.rover.g))
-        r = p0.rover
+            thetas[c] = float(est.ufilter.x[0]) if est.initialised else self._theta_mid[c]
+        r = self.config.corner(self.corner_names[0]).rover
+        shares = self.vehicle_geometry.load_shares(thetas, *self._attitude, r.g)
         total = r.total_mass
         for c, share in shares.items():
             # the wheel's share of the whole weight, less its own unsprung and swingarm mass
             sprung = (share * total - r.unsprung_mass - r.swingarm_mass) / r.sprung_mass
-            sprung = float(np.clip(sprung, 0.02, 0.98))
+            sprung = min(max(sprung, 0.02), 0.98)          # np.clip (NaN passes)
             pipe = self.pipelines[c]
             if abs(sprung - pipe.model.params.load_share) > self.settings.load_share_update:
                 pipe.set_model(CornerModel(pipe.model.params.replace(load_share=sprung)))
