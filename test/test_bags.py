@@ -87,3 +87,61 @@ def test_garbage_bag_is_a_clear_error_not_a_crash(tmp_path):
     assert reports[0].error and not reports[0].complete
     with pytest.raises(bags.BagError):
         list(bags.read_messages([tmp_path / "missing"]))
+
+
+def _fields_equal(a, b, path="msg"):
+    """Field by field: arrays equal in dtype and value, everything else equal in type and value."""
+    if isinstance(b, np.ndarray):
+        assert isinstance(a, np.ndarray) and a.dtype == b.dtype, path
+        np.testing.assert_array_equal(a, b, err_msg=path)
+        return
+    fields = getattr(b, "__dataclass_fields__", None)
+    if fields is not None:
+        for f in fields:
+            if f != "__msgtype__":
+                _fields_equal(getattr(a, f), getattr(b, f), f"{path}.{f}")
+        return
+    assert type(a) is type(b) and a == b, (path, a, b)
+
+
+def test_fast_reader_reads_every_bundled_message_as_rosbags():
+    """The replay's reader (``decode``) against the rosbags typestore, every message of the
+    bundled impulse and slope bags and the first 20000 of the sweep (all input and truth
+    types, glitch messages with one corner, IMU, load cell)."""
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1] / "bags"
+    seen = set()
+    for name, limit in (("impulse_00", None), ("impulse_05", None), ("slope", None), ("sweep", 20000)):
+        for i, bm in enumerate(bags.read_messages([root / name])):
+            if limit is not None and i >= limit:
+                break
+            got = bm.decoded
+            assert type(got).__module__ == "vertex_suspension.bags"      # the fast reader took it
+            _fields_equal(got, bm.msg)
+            seen.add(bm.msgtype)
+    assert seen == {M.JOINT_STATE, M.WRENCH_STAMPED, M.IMU}
+
+
+def test_fast_reader_leaves_bad_records_to_rosbags():
+    """Truncated, unterminated, padded, big-endian or foreign records: rosbags decides (and
+    raises its own error), so a replay counts them exactly as before."""
+    T = bags.rosbags_types()
+    f = Frame("estimates", 10**18 + 5, ["fr/theta", "fl/theta"], [0.1, 0.2], [0.01, 0.02], [True, False])
+    raw = bytes(bags.typestore().serialize_cdr(M.joint_state(T, f), M.JOINT_STATE))
+    good = bags.decode(raw, M.JOINT_STATE)
+    assert type(good).__module__ == "vertex_suspension.bags" and good.name == ["fr/theta", "fl/theta"]
+    bad = [raw[:-9], raw[:30], raw + b"\0" * 8, raw.replace(b"fl/theta\0", b"fl/thetaX"),
+           b"\x00\x00" + raw[2:], b"\x01\x01" + raw[2:]]
+    for b in bad:
+        try:
+            want = bags.typestore().deserialize_cdr(b, M.JOINT_STATE)
+        except Exception as exc:  # noqa: BLE001
+            with pytest.raises(type(exc)):
+                bags.decode(b, M.JOINT_STATE)
+        else:
+            got = bags.decode(b, M.JOINT_STATE)
+            _fields_equal(got, want)
+    # a type the fast reader does not know goes to rosbags
+    diag = M.diagnostic_array(T, 10**18, {"fr": {"level": "OK", "message": "x"}})
+    raw_d = bytes(bags.typestore().serialize_cdr(diag, M.DIAGNOSTIC_ARRAY))
+    assert bags.decode(raw_d, M.DIAGNOSTIC_ARRAY).status[0].message == "x"

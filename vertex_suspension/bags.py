@@ -12,12 +12,22 @@ with zstd-compressed chunks (rosbags' ``CompressionMode.STORAGE``: the compressi
 MCAP file, so Foxglove Studio, PlotJuggler and ``ros2 bag`` open it as a plain MCAP bag), and
 ``custom_data`` in the metadata (also stored inside the MCAP file's ``rosbag2`` metadata record).
 Synthetic bags carry ``synthetic: "true"`` and a description there.
+
+Decoding: rosbags' typestore deserialiser is generic and costs about 12 us per message, as much
+as a replay step's filter work. :func:`decode` reads the estimator's input types (JointState,
+WrenchStamped, Imu) with a dedicated little-endian CDR reader, into light records with the same
+field names and the same values (float64 sequences as ``numpy.frombuffer`` views, as rosbags);
+anything it does not read exactly as rosbags would (big-endian data, a bad length, a missing
+terminator, trailing bytes, another type) goes to rosbags, so a bad record raises rosbags' own
+error. ``test/test_bags.py`` checks both readers give the same fields on every bundled bag.
 """
 from __future__ import annotations
 
 import functools
 import heapq
 import json
+import struct
+from collections import namedtuple
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
@@ -66,7 +76,157 @@ class BagMessage:
 
     @property
     def msg(self) -> Any:
+        """The message deserialised by the rosbags typestore."""
         return typestore().deserialize_cdr(self.raw, self.msgtype)
+
+    @property
+    def decoded(self) -> Any:
+        """The message as :func:`decode` reads it (the fast reader where it applies)."""
+        return decode(self.raw, self.msgtype)
+
+
+# -- fast CDR reader for the estimator's input types ----------------------------------------------
+Time = namedtuple("Time", "sec nanosec")
+Header = namedtuple("Header", "stamp frame_id")
+JointState = namedtuple("JointState", "header name position velocity effort")
+Vector3 = namedtuple("Vector3", "x y z")
+Quaternion = namedtuple("Quaternion", "x y z w")
+Wrench = namedtuple("Wrench", "force torque")
+WrenchStamped = namedtuple("WrenchStamped", "header wrench")
+Imu = namedtuple("Imu", "header orientation orientation_covariance angular_velocity "
+                        "angular_velocity_covariance linear_acceleration linear_acceleration_covariance")
+
+_U32 = struct.Struct("<I")
+_TIME = struct.Struct("<iI")
+_F8 = np.dtype("<f8")
+#: recent name blocks (count, strings and padding as bytes) and their strings, by count
+_NAME_BLOCKS: dict[int, list[tuple[bytes, list[str]]]] = {}
+
+
+class _NotMine(Exception):
+    """The fast reader does not take this record; rosbags does."""
+
+
+def _header(raw: bytes, n: int) -> tuple[Any, int]:
+    """std_msgs/Header at data offset 0 (raw offset 4); returns it and the data offset after."""
+    if n < 4 + 12:
+        raise _NotMine
+    sec, nsec = _TIME.unpack_from(raw, 4)
+    length = _U32.unpack_from(raw, 12)[0]
+    end = 16 + length
+    if length < 1 or end > n or raw[end - 1] != 0:
+        raise _NotMine
+    return Header(Time(sec, nsec), raw[16:end - 1].decode()), end - 4
+
+
+def _f8_seq(raw: bytes, n: int, p: int) -> tuple[np.ndarray, int]:
+    p = (p + 3) & -4
+    if 4 + p + 4 > n:
+        raise _NotMine
+    size = _U32.unpack_from(raw, 4 + p)[0]
+    p += 4
+    if size:
+        p = (p + 7) & -8
+    end = p + 8 * size
+    if 4 + end > n:
+        raise _NotMine
+    return np.frombuffer(raw, _F8, size, 4 + p), end
+
+
+def _joint_state(raw: bytes) -> Any:
+    n = len(raw)
+    header, p = _header(raw, n)
+    p = (p + 3) & -4
+    if 4 + p + 4 > n:
+        raise _NotMine
+    size = _U32.unpack_from(raw, 4 + p)[0]
+    start = p
+    blocks = _NAME_BLOCKS.get(size)
+    if blocks is None:
+        blocks = _NAME_BLOCKS[size] = []
+    for block, known in blocks:
+        if raw.startswith(block, 4 + start):
+            names = list(known)           # the same bytes: the same, valid, strings
+            p = start + len(block)
+            break
+    else:
+        p += 4
+        if 4 + p + 5 * size > n:
+            raise _NotMine
+        names = []
+        for _ in range(size):
+            p = (p + 3) & -4
+            if 4 + p + 4 > n:
+                raise _NotMine
+            length = _U32.unpack_from(raw, 4 + p)[0]
+            end = 4 + p + 4 + length
+            if length < 1 or end > n or raw[end - 1] != 0:
+                raise _NotMine
+            names.append(raw[4 + p + 4:end - 1].decode())
+            p += 4 + length
+        if len(blocks) >= 8:
+            blocks.pop(0)
+        blocks.append((raw[4 + start:4 + p], list(names)))
+    position, p = _f8_seq(raw, n, p)
+    velocity, p = _f8_seq(raw, n, p)
+    effort, p = _f8_seq(raw, n, p)
+    if p + 4 + 3 < n:
+        raise _NotMine
+    return JointState(header, names, position, velocity, effort)
+
+
+def _doubles(raw: bytes, n: int, p: int, count: int) -> tuple[int, int]:
+    p = (p + 7) & -8
+    if 4 + p + 8 * count > n:
+        raise _NotMine
+    return 4 + p, p + 8 * count
+
+
+_V6 = struct.Struct("<6d")
+_V7 = struct.Struct("<7d")
+
+
+def _wrench_stamped(raw: bytes) -> Any:
+    n = len(raw)
+    header, p = _header(raw, n)
+    at, p = _doubles(raw, n, p, 6)
+    if p + 4 + 3 < n:
+        raise _NotMine
+    f = _V6.unpack_from(raw, at)
+    return WrenchStamped(header, Wrench(Vector3(*f[:3]), Vector3(*f[3:])))
+
+
+def _imu(raw: bytes) -> Any:
+    n = len(raw)
+    header, p = _header(raw, n)
+    at, p = _doubles(raw, n, p, 37)
+    if p + 4 + 3 < n:
+        raise _NotMine
+    q = struct.unpack_from("<4d", raw, at)
+    oc = np.frombuffer(raw, _F8, 9, at + 32)
+    av = struct.unpack_from("<3d", raw, at + 104)
+    avc = np.frombuffer(raw, _F8, 9, at + 128)
+    la = struct.unpack_from("<3d", raw, at + 200)
+    lac = np.frombuffer(raw, _F8, 9, at + 224)
+    return Imu(header, Quaternion(*q), oc, Vector3(*av), avc, Vector3(*la), lac)
+
+
+_FAST = {"sensor_msgs/msg/JointState": _joint_state, "geometry_msgs/msg/WrenchStamped": _wrench_stamped,
+         "sensor_msgs/msg/Imu": _imu}
+
+
+def decode(raw: bytes | memoryview, msgtype: str) -> Any:
+    """The deserialised message: for JointState, WrenchStamped and Imu in little-endian CDR the
+    fast reader's record (same field names and values as rosbags'), for anything else, and for
+    any record the fast reader does not take as it is, the rosbags typestore's message (or its
+    error)."""
+    fn = _FAST.get(msgtype)
+    if fn is not None and isinstance(raw, bytes) and raw[:4] == b"\x00\x01\x00\x00":
+        try:
+            return fn(raw)
+        except (_NotMine, struct.error, UnicodeDecodeError, ValueError):
+            pass
+    return typestore().deserialize_cdr(raw, msgtype)
 
 
 @dataclass

@@ -211,9 +211,15 @@ def diagnostic_array(types: MessageTypes, ns: int, health: Mapping[str, Mapping[
 
 def joint_state_fields(msg: Any) -> tuple[int, list[str], list[float], list[float], list[bool]]:
     """Read an output JointState back: stamp, names, values, sigmas, valid."""
-    eff = list(msg.effort)
-    return (stamp_ns(msg.header), list(msg.name), [float(v) for v in msg.position],
-            [float(v) for v in msg.velocity], [e >= 0.5 for e in eff])
+    return (stamp_ns(msg.header), list(msg.name), _floats(msg.position), _floats(msg.velocity),
+            [e >= 0.5 for e in _floats(msg.effort)])
+
+
+def _floats(a: Any) -> list[float]:
+    """``[float(v) for v in a]`` (a float64 array's ``tolist`` gives the same floats, faster)."""
+    if getattr(a, "dtype", None) == "float64" and getattr(a, "ndim", 0) == 1:
+        return a.tolist()
+    return [float(v) for v in a]
 
 
 def finite_or_none(x: float) -> float | None:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from array import array
 import math
 import sys
 import time
@@ -38,31 +39,43 @@ UNITS = {"theta": "rad", "theta_dot": "rad/s", "phi": "rad", "phi_dot": "rad/s",
 
 @dataclass
 class Series:
-    """Frames of one output topic as arrays (rows: stamps)."""
+    """Frames of one output topic as arrays (rows: stamps).
+
+    The rows are stored flat in ``array.array`` columns (stamps, then values, sigmas and
+    validity row after row): compact, and nothing the garbage collector has to visit, so a
+    long replay's rows do not slow every full collection down."""
 
     names: list[str] = field(default_factory=list)
-    stamps: list[int] = field(default_factory=list)
-    values: list[list[float]] = field(default_factory=list)
-    sigmas: list[list[float]] = field(default_factory=list)
-    valid: list[list[bool]] = field(default_factory=list)
+    stamps: array = field(default_factory=lambda: array("q"))
+    values: array = field(default_factory=lambda: array("d"))
+    sigmas: array = field(default_factory=lambda: array("d"))
+    valid: array = field(default_factory=lambda: array("b"))
 
     def add(self, stamp: int, names: Sequence[str], values, sigmas, valid) -> None:
         if not self.names:
             self.names = list(names)
-        if list(names) != self.names:
+        if names != self.names and list(names) != self.names:
             return          # a layout change (cannot happen with fixed corners): skipped
-        self.stamps.append(int(stamp))
-        self.values.append(list(values))
-        self.sigmas.append(list(sigmas))
-        self.valid.append(list(valid))
+        n = len(self.names)
+        if len(values) != n or len(sigmas) != n or len(valid) != n:
+            raise ValueError(f"a frame of {len(values)}/{len(sigmas)}/{len(valid)} entries for {n} names")
+        # convert the whole row first: a bad entry raises before any column grows
+        st = int(stamp)
+        v, s = array("d", values), array("d", sigmas)
+        ok = array("b", valid if type(valid) is list and all(type(b) is bool for b in valid) else map(bool, valid))
+        self.stamps.append(st)
+        self.values.extend(v)
+        self.sigmas.extend(s)
+        self.valid.extend(ok)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         n = len(self.names)
-        if not self.stamps:
+        k = len(self.stamps)
+        if not k:
             e = np.zeros((0, n))
             return np.zeros(0, np.int64), e, e.copy(), e.astype(bool)
-        return (np.asarray(self.stamps, np.int64), np.asarray(self.values, float).reshape(-1, n),
-                np.asarray(self.sigmas, float).reshape(-1, n), np.asarray(self.valid, bool).reshape(-1, n))
+        return (np.array(self.stamps, np.int64), np.array(self.values, float).reshape(k, n),
+                np.array(self.sigmas, float).reshape(k, n), np.array(self.valid, bool).reshape(k, n))
 
     def column(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         st, v, s, ok = self.arrays()
@@ -77,8 +90,8 @@ class Series:
 class ReplayResult:
     outputs: dict[str, Series]
     truth: dict[str, Series]
-    raw_theta: dict[str, tuple[list[int], list[float]]]
-    load_cell: dict[str, tuple[list[int], list[float]]]
+    raw_theta: dict[str, tuple[array, array]]       #: per corner: stamps [ns], raw encoder angles
+    load_cell: dict[str, tuple[array, array]]       #: per corner: stamps [ns], load-cell forces
     summary: dict[str, Any]
     frames: list[Frame]
 
@@ -153,8 +166,8 @@ def run_replay(paths: Sequence[str | Path], params: dict[str, Any] | None = None
     outputs = {k: Series() for k in TOPICS}
     truth = {k: Series() for k in M.TRUTH_TOPICS}
     truth_topic = {v: k for k, v in M.TRUTH_TOPICS.items()}
-    raw_theta: dict[str, tuple[list[int], list[float]]] = defaultdict(lambda: ([], []))
-    load_cell: dict[str, tuple[list[int], list[float]]] = defaultdict(lambda: ([], []))
+    raw_theta: dict[str, tuple[array, array]] = defaultdict(lambda: (array("q"), array("d")))
+    load_cell: dict[str, tuple[array, array]] = defaultdict(lambda: (array("q"), array("d")))
     kept: list[Frame] | None = [] if keep_frames else None
     sink = frame_sink(outputs, kept)
     reports: list[bags.BagReport] = []
@@ -179,20 +192,27 @@ def run_replay(paths: Sequence[str | Path], params: dict[str, Any] | None = None
         else:
             continue
         try:
-            msg = bm.msg
+            msg = bm.decoded          # the fast reader for the input types, else rosbags
         except Exception as exc:  # noqa: BLE001 - an undecodable record is counted, not fatal
             estimator.counts[f"{bm.topic}:rejected:cannot deserialise ({type(exc).__name__})"] += 1
             continue
         if bm.topic in truth_topic:
-            st, names, vals, sig, ok = M.joint_state_fields(msg)
-            truth[truth_topic[bm.topic]].add(st, names, vals, sig, ok)
+            try:
+                st, names, vals, sig, ok = M.joint_state_fields(msg)
+                truth[truth_topic[bm.topic]].add(st, names, vals, sig, ok)
+            except Exception as exc:  # noqa: BLE001 - a malformed truth record is counted, not fatal
+                estimator.counts[f"{bm.topic}:rejected:malformed truth ({type(exc).__name__})"] += 1
             continue
         if bm.topic == M.SWINGARM_TOPIC:
             try:
                 st = M.stamp_ns(msg.header)
-                for n, v in zip(msg.name, msg.position):
-                    raw_theta[str(n)][0].append(st)
-                    raw_theta[str(n)][1].append(float(v))
+                pos = msg.position
+                if type(pos) is np.ndarray and pos.dtype == np.float64 and pos.ndim == 1:
+                    pos = pos.tolist()           # the same floats (float(v) of each)
+                for n, v in zip(msg.name, pos):
+                    col = raw_theta[str(n)]
+                    col[0].append(st)
+                    col[1].append(float(v))
             except Exception:  # noqa: BLE001 - the adapter counts it
                 pass
         elif bm.topic.startswith(M.LOAD_CELL_PREFIX):
