@@ -4,8 +4,10 @@
   sweep``: encoder with glitch samples, actuator, FR load cell, IMU, truth) replayed offline
   through the node's callbacks and the VehicleEstimator, reading the bag included, writing no
   output files: seconds of data per second of wall time. The bag is generated once, outside the
-  timing. One replay takes about two minutes on the shared 2-core machine, so the figure is the
-  median of ``VERTEX_BENCH_REPEATS`` runs (default 1). Target: at least 20.
+  timing (about a minute). The figure is the median of ``VERTEX_BENCH_REPEATS`` replays (default
+  1; one replay takes about 13 s on the shared 2-core machine). The wall time includes reading
+  and decoding the bag (the replay's fast CDR reader) and loading the cached numba kernels on
+  the first messages. Target: at least 20.
 """
 from __future__ import annotations
 

@@ -2,9 +2,14 @@
 
 ``ukf_tick_ms_median`` / ``ukf_tick_ms_p99``: per 100 Hz tick, the four corners' actuator and
 encoder samples through their pipelines (the load cell too on FR), over a 20 s SYNTHETIC
-impulse recording, after a warm-up that excludes numba compilation.
+impulse recording, after a warm-up that excludes numba compilation. ``push_encoder`` is called
+with its default ``estimates=True``, so each corner's posterior estimate (outputs and their
+one-sigma values) is included, as in ``run_recording``.
 ``frame_ms_median``: the output frames of one tick (nowcasts, member forces, margins and the
 vehicle frame with their unscented uncertainties), measured separately.
+
+Both run the default, compiled path (``docs/fast_path.md``, "Compiled estimator step"); setting
+``fast_filter`` and ``fast_outputs`` to False on the estimators measures the numpy reference.
 """
 from __future__ import annotations
 
