@@ -377,10 +377,11 @@ class StreamingGlitchFilter:
             out.append(self._decide(self._pending.popleft(), list(self._pending)))
         return out
 
-    def _decide(self, c: _Sample, future: list[_Sample]) -> Released:
+    def _neighbours(self, c: _Sample, future: list[_Sample]) -> tuple[list[_Sample], list[_Sample]]:
+        """Accepted samples before c and pending ones after it, neither across a dropout."""
         past: list[_Sample] = []
         prev_t = c.t
-        for s in reversed(self._accepted):      # neighbours must not straddle a dropout
+        for s in reversed(self._accepted):
             if prev_t - s.t > self.max_gap:
                 break
             past.insert(0, s)
@@ -392,6 +393,10 @@ class StreamingGlitchFilter:
                 break
             fut.append(s)
             prev_t = s.t
+        return past, fut
+
+    def _decide(self, c: _Sample, future: list[_Sample]) -> Released:
+        past, fut = self._neighbours(c, future)
         if len(past) + len(fut) < 2:
             return self._accept(c, 0.0)
         if self.compiled:
@@ -428,20 +433,7 @@ class StreamingGlitchFilter:
     def _decide_reference(self, c: _Sample, future: list[_Sample]) -> Released:
         """The decision as first written (per-fit calls, ``np.median`` of the residuals); the
         tests check :meth:`_decide` against it."""
-        past: list[_Sample] = []
-        prev_t = c.t
-        for s in reversed(self._accepted):
-            if prev_t - s.t > self.max_gap:
-                break
-            past.insert(0, s)
-            prev_t = s.t
-        fut = []
-        prev_t = c.t
-        for s in future:
-            if s.t - prev_t > self.max_gap:
-                break
-            fut.append(s)
-            prev_t = s.t
+        past, fut = self._neighbours(c, future)
         if len(past) + len(fut) < 2:
             return self._accept(c, 0.0)
         pred, gain = self._fit_reference(c, past, fut)
