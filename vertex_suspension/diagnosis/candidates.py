@@ -178,7 +178,7 @@ class StictionHold(Candidate):
     name = "cand_stiction"
     effect = "stiction"
     description = "low-speed static-friction peak + holding torque before each impulse"
-    parameters = {"peak": (0.0, 0.0, 600.0), "velocity": (0.005, 0.001, 0.02)}
+    parameters = {"peak": (0.0, 0.0, 600.0), "velocity": (0.01, 0.001, 0.1)}   #: up to the sweep's block speeds
     event_parameters = {"hold": (0.0, -600.0, 600.0)}
     units = {"peak": "N m", "velocity": "rad/s", "hold": "N m"}
     needs_onset = True
