@@ -74,6 +74,27 @@ def test_every_effect_has_a_candidate_of_another_form(fl):
         assert np.sqrt(np.mean(best.fun**2)) > 0.02, name
 
 
+def test_weak_levels_shrink_each_effect_towards_its_null(fr):
+    """Below level 0 the draw is the level-0 draw moved towards the null by 10**level; every
+    effect's size parameters are known, and the weakened effect still builds."""
+    from vertex_suspension.diagnosis.cli import cmd_blindtest
+    from vertex_suspension.params import ConfigError
+    for name in I.INJECTABLE:
+        at0 = I.draw(name, np.random.default_rng(5), 0.0)
+        weak = I.draw(name, np.random.default_rng(5), -1.0)
+        assert set(weak) == set(at0)
+        nulls = I.MAGNITUDE_NULLS[name]
+        assert any(k in nulls for k in at0), name
+        for k, v in at0.items():
+            want = nulls[k] + 0.1 * (v - nulls[k]) if k in nulls else v
+            assert weak[k] == pytest.approx(want, abs=1e-12), (name, k)
+        I.make(name, weak, fr)
+    assert I.draw("friction", np.random.default_rng(5), 0.5) == I.draw("friction", np.random.default_rng(5), 0.5)
+    for bad in ("a,b", "0.5,0.2", "-5,0", "0,2"):
+        with pytest.raises(ConfigError):
+            cmd_blindtest(1, 0, "unused", levels=bad, progress=False)
+
+
 def test_caster_bar_turns_the_over_wheel_structure(fr):
     bar = I.make("geometry", {"pin_offset": -0.006}, fr)
     k0 = fr.rover.caster_angle - fr.rover.caster_reference_angle

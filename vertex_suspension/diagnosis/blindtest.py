@@ -40,8 +40,9 @@ def schedule(trials: int, rng: np.random.Generator, effects: Sequence[str]) -> l
 
 
 def run_trial(p: CornerParams, label: str, rng: np.random.Generator, train: G.Protocol, hold: G.Protocol,
-              effects: Sequence[str] | None = None, keep: bool = False) -> dict:
-    level = float(rng.uniform(0.0, 1.0))
+              effects: Sequence[str] | None = None, keep: bool = False,
+              levels: tuple[float, float] = (0.0, 1.0)) -> dict:
+    level = float(rng.uniform(*levels))
     params = injected.draw(label, rng, level) if label != NONE else {}
     eff = (label, params) if label != NONE else None
     s1, s2 = (int(x) for x in rng.integers(0, 2**31, 2))
@@ -96,7 +97,10 @@ def summarise(results: list[dict], effects: Sequence[str]) -> dict:
 
 def run(p: CornerParams, trials: int, seed: int, out: str | Path | None = None,
         train: G.Protocol = G.TRAIN, hold: G.Protocol = G.HOLDOUT, effects: Sequence[str] | None = None,
-        labels: Sequence[str] | None = None, progress: bool = True, keep: bool = False) -> dict:
+        labels: Sequence[str] | None = None, progress: bool = True, keep: bool = False,
+        levels: tuple[float, float] = (0.0, 1.0)) -> dict:
+    """``levels``: the range the magnitude level is drawn from (:func:`~.injected.draw`; the
+    default is the blind test's range, negative levels are weaker than its lower end)."""
     rng = np.random.default_rng(seed)
     effs = list(effects) if effects else list(injected.INJECTABLE)
     sched = list(labels) if labels else schedule(trials, rng, effs)
@@ -107,7 +111,8 @@ def run(p: CornerParams, trials: int, seed: int, out: str | Path | None = None,
     except ImportError:       # pragma: no cover
         it = sched
     for label in it:
-        results.append(run_trial(p, label, np.random.default_rng(rng.integers(0, 2**31)), train, hold, effects, keep))
+        results.append(run_trial(p, label, np.random.default_rng(rng.integers(0, 2**31)), train, hold, effects, keep,
+                                 levels))
         if out is not None:
             _write(out, summarise(results, effs), results)
     summary = summarise(results, effs)

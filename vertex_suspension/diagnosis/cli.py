@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+
 from ..params import ConfigError, load_config
 
 
@@ -78,12 +80,18 @@ def cmd_identify(bags: Sequence[str], out: str, holdout: Sequence[str] = (), con
 
 
 def cmd_blindtest(trials: int, seed: int, out: str, config: str | None = None, small: bool = False,
-                  progress: bool = True) -> int:
+                  progress: bool = True, levels: str = "0,1") -> int:
     from . import blindtest
     from . import generate as G
+    try:
+        lo, hi = (float(x) for x in levels.split(","))
+    except ValueError:
+        raise ConfigError(f"--levels must be two numbers LO,HI (got {levels!r})") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi <= 1.0 and lo >= -3.0):
+        raise ConfigError(f"--levels {levels}: need -3 <= LO <= HI <= 1")
     p = load_config(config).corner("fr")
     tr, ho = (G.SMALL_TRAIN, G.SMALL_HOLDOUT) if small else (G.TRAIN, G.HOLDOUT)
-    res = blindtest.run(p, trials, seed, out, train=tr, hold=ho, progress=progress)
+    res = blindtest.run(p, trials, seed, out, train=tr, hold=ho, progress=progress, levels=(lo, hi))
     keys = ("trials", "top1_accuracy", "median_holdout_reduction", "false_alarm_rate")
     print(json.dumps({k: res[k] for k in keys}))
     return 0
@@ -118,5 +126,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     bt.add_argument("--out", required=True)
     bt.add_argument("--config")
     bt.add_argument("--small", action="store_true", help="shorter recordings (the CI's)")
+    bt.add_argument("--levels", default="0,1", metavar="LO,HI",
+                    help="magnitude levels drawn (0..1: the blind test's range; below 0: weaker, 10**level "
+                         "of its lower end, to probe detectability)")
     bt.add_argument("--no-progress", action="store_true")
-    bt.set_defaults(handler=lambda a: cmd_blindtest(a.trials, a.seed, a.out, a.config, a.small, not a.no_progress))
+    bt.set_defaults(handler=lambda a: cmd_blindtest(a.trials, a.seed, a.out, a.config, a.small, not a.no_progress,
+                                                    a.levels))

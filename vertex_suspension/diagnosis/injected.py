@@ -415,8 +415,31 @@ def _lerp(a: float, b: float, s: float) -> float:
     return a + (b - a) * s
 
 
+#: the parameters that set each effect's size, with the value at which it vanishes
+MAGNITUDE_NULLS: dict[str, dict[str, float]] = {
+    "friction": {"level_up": 0.0, "level_down": 0.0}, "stiction": {"breakaway": 0.0},
+    "geometry": {"pin_offset": 0.0, "bolt_offset": 0.0}, "mass": {"payload": 0.0}, "backlash": {"gap": 0.0},
+    "compliance": {"softening": 1.0}, "damping": {"c_up": 0.0, "c_down": 0.0},
+    "damping_angle": {"c_peak": 0.0},
+    "spring": {"upper_error": 0.0, "lower_error": 0.0, "preload_error": 0.0, "rings_error": 0.0,
+               "progressive": 0.0},
+}
+
+
 def draw(name: str, rng: np.random.Generator, level: float) -> dict[str, float]:
-    """Random parameters of effect ``name`` at magnitude ``level`` (0 = threshold, 1 = largest)."""
+    """Random parameters of effect ``name`` at magnitude ``level``: 0 the lower end of the
+    blind test's range, 1 the largest. A negative level draws at level 0 and then moves every
+    size parameter towards the value at which the effect vanishes, by the factor
+    ``10**level`` (level -1: a tenth of the lower end), for tests near detectability."""
+    params = _draw(name, rng, max(float(level), 0.0))
+    if level < 0:
+        nulls = MAGNITUDE_NULLS[name]
+        f = 10.0 ** float(level)
+        params = {k: (nulls[k] + f * (v - nulls[k]) if k in nulls else v) for k, v in params.items()}
+    return params
+
+
+def _draw(name: str, rng: np.random.Generator, level: float) -> dict[str, float]:
     sgn = lambda: float(rng.choice([-1.0, 1.0]))                      # noqa: E731
     s = float(level)
     if name == "friction":
