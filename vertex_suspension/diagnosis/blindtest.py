@@ -8,8 +8,10 @@ the false-alarm rate on effect-free data.
 
 Detectability: a trial counts as *above the threshold* when the injected effect raises the
 nominal model's held-out residual RMS to at least sqrt(2) times the noise, i.e. its gap (the
-RMS excess over the noise, in noise units) is at least ``DETECTABLE_GAP`` = 1. The magnitude
-ranges of :func:`~.injected.draw` start near that level (docs/diagnosis.md).
+RMS excess over the noise, in noise units) is at least ``DETECTABLE_GAP`` = 1. The default
+magnitude range of :func:`~.injected.draw` (levels 0..1) lies well above it (held-out gaps of
+about 4 to 50 noise units); ``levels`` below 0 draw weaker effects, down to and below the
+threshold (docs/diagnosis.md, section 5).
 """
 from __future__ import annotations
 
