@@ -353,18 +353,21 @@ class StreamingGlitchFilter:
         self._n_nan = 0
         self._last_t = -np.inf
 
-    def push(self, t: float, x: float, v: float | None = None) -> list[Released]:
-        """Add a sample; return the samples whose verdict is now known (oldest first).
-
-        Raises ValueError for a non-finite value or a time that does not increase: those
-        are the caller's to reject and count before they reach the filter.
-        """
+    def _admit(self, t: float, x: float, v: float | None) -> None:
         if not (math.isfinite(t) and math.isfinite(x)) or (v is not None and not math.isfinite(v)):
             raise ValueError("non-finite sample")
         if t <= self._last_t:
             raise ValueError("sample time does not increase")
         self._last_t = t
         self.n_in += 1
+
+    def push(self, t: float, x: float, v: float | None = None) -> list[Released]:
+        """Add a sample; return the samples whose verdict is now known (oldest first).
+
+        Raises ValueError for a non-finite value or a time that does not increase: those
+        are the caller's to reject and count before they reach the filter.
+        """
+        self._admit(t, x, v)
         self._pending.append(_Sample(float(t), float(x), None if v is None else float(v)))
         out = []
         while len(self._pending) > self.lookahead:
@@ -520,12 +523,7 @@ class CompiledGlitchFilter(StreamingGlitchFilter):
         return [Released(t, x, v if hv else None, g != 0.0, r) for t, x, v, hv, g, r in rows]
 
     def push(self, t: float, x: float, v: float | None = None) -> list[Released]:
-        if not (math.isfinite(t) and math.isfinite(x)) or (v is not None and not math.isfinite(v)):
-            raise ValueError("non-finite sample")
-        if t <= self._last_t:
-            raise ValueError("sample time does not increase")
-        self._last_t = t
-        self.n_in += 1
+        self._admit(t, x, v)
         n = _push_nb(self._F, self._I, self._H, float(t), float(x), 0.0 if v is None else float(v),
                      0.0 if v is None else 1.0, self.lookahead, float(self.k), float(self.floor),
                      float(self.max_gap), self._thr10, False, self._out)
