@@ -138,9 +138,18 @@ def _end_to_end(tmp_path, domain):
     d = json.loads(out.read_text())
     stamps_sent = set(json.loads(sent.read_text())["sent"])
     medians = {}
+    # The inputs use the sensor-data QoS (best effort, by design), so on a loaded machine an
+    # input sample may be lost before the node sees it; the outputs are reliable. So: every
+    # input the node processed gives all five outputs, and each of them arrives (the same
+    # stamps on every topic), and at most 0.5 % of the inputs may be lost on the way in.
+    stamp_sets = {topic: {m["stamp"] for m in msgs if m["stamp"] in stamps_sent}
+                  for topic, msgs in d["outputs"].items()}
+    first = next(iter(stamp_sets.values()))
+    for topic, stamps in stamp_sets.items():
+        assert stamps == first, f"{topic}: outputs of {len(stamps ^ first)} processed inputs did not arrive"
+    assert len(first) >= n - 3, f"{len(first)} of {n} inputs gave outputs"
     for topic, msgs in d["outputs"].items():
         by_stamp = {m["stamp"]: m for m in msgs if m["stamp"] in stamps_sent}
-        assert len(by_stamp) == n, f"{topic}: {len(by_stamp)} of {n} outputs arrived"
         st = np.array(sorted(by_stamp))
         rate = (len(st) - 1) / ((st[-1] - st[0]) * 1e-9)
         assert 95.0 <= rate <= 105.0, rate                 # at the input rate
