@@ -55,6 +55,14 @@ def _grav_wheel(p: CornerParams, wx: Array, wy: Array) -> tuple[Array, Array]:
     return g * m * wx, -g * m * wy
 
 
+def moved_wheel_gravity(p: CornerParams, wx: Array, wy: Array, nx: Array, ny: Array) -> tuple[Array, Array]:
+    """Change of the weight's generalized force and potential when the wheel centre sits at
+    (wx, wy) instead of the nominal (nx, ny)."""
+    q1, v1 = _grav_wheel(p, wx, wy)
+    q0, v0 = _grav_wheel(p, nx, ny)
+    return q1 - q0, v1 - v0
+
+
 def _mass_terms(p: CornerParams, theta: Array, wheel0: tuple[Array, Array]) -> tuple[Array, Array]:
     """M and dM/dtheta of the sprung, unsprung and swingarm masses for a wheel at ``wheel0``
     (swingarm frame); the swingarm inertia about its centre is left out (it cancels)."""
@@ -98,12 +106,10 @@ class WheelPointElement(Candidate):
         return (w0[0] * c - w0[1] * s, w0[0] * s + w0[1] * c, n0[0] * c - n0[1] * s, n0[0] * s + n0[1] * c)
 
     def generalized_force(self, k: Snapshot) -> Array:
-        wx, wy, nx, ny = self._w(k.theta)
-        return _grav_wheel(self.p, wx, wy)[0] - _grav_wheel(self.p, nx, ny)[0]
+        return moved_wheel_gravity(self.p, *self._w(k.theta))[0]
 
     def potential(self, k: Snapshot) -> Array:
-        wx, wy, nx, ny = self._w(k.theta)
-        return _grav_wheel(self.p, wx, wy)[1] - _grav_wheel(self.p, nx, ny)[1]
+        return moved_wheel_gravity(self.p, *self._w(k.theta))[1]
 
     def mass_correction(self, theta: Array) -> tuple[Array, Array]:
         m1, dm1 = _mass_terms(self.p, theta, self.wheel0())

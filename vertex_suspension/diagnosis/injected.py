@@ -43,7 +43,7 @@ from .. import units as u
 from ..dynamics import CornerModel, SEA_SIDE
 from ..elements import ForceElement, Snapshot, dual_rate_force, see_member_force
 from ..params import ConfigError, CornerParams
-from .candidates import _grav_wheel, _mass_terms, member_zero, nominal_wheel0, sprung_mass_terms
+from .candidates import _grav_wheel, _mass_terms, member_zero, moved_wheel_gravity, nominal_wheel0, sprung_mass_terms
 
 
 class Injected(ForceElement):
@@ -182,12 +182,10 @@ class CasterBar(Injected):
                 n0[0] * c - n0[1] * s, n0[0] * s + n0[1] * c)
 
     def generalized_force(self, k: Snapshot) -> Array:
-        wx, wy, nx, ny = self._w(k.theta)
-        return _grav_wheel(self.p, wx, wy)[0] - _grav_wheel(self.p, nx, ny)[0]
+        return moved_wheel_gravity(self.p, *self._w(k.theta))[0]
 
     def potential(self, k: Snapshot) -> Array:
-        wx, wy, nx, ny = self._w(k.theta)
-        return _grav_wheel(self.p, wx, wy)[1] - _grav_wheel(self.p, nx, ny)[1]
+        return moved_wheel_gravity(self.p, *self._w(k.theta))[1]
 
     def mass_correction(self, theta: Array):
         m1, dm1 = _mass_terms(self.p, theta, self.w0)

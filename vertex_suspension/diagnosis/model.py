@@ -176,6 +176,16 @@ def rk4(model: CornerModel, inputs: Inputs, theta0: np.ndarray, t_end: float, dt
     return t_arr, out
 
 
+def _guarded_step(f: np.ndarray, slope: np.ndarray, slope0: np.ndarray | None, min_slope: float,
+                  limit: float) -> np.ndarray:
+    """Newton step f / slope, clipped to +-limit, zero where the slope is unusable; where a
+    candidate's law is flat (a dead zone) a fraction of the nominal slope ``slope0`` steps out."""
+    if slope0 is not None:
+        slope = np.where(np.abs(slope) > 0.05 * np.abs(slope0), slope, 0.2 * slope0)
+    ok = np.isfinite(slope) & (np.abs(slope) > min_slope)
+    return np.clip(np.where(ok, f / np.where(ok, slope, 1.0), 0.0), -limit, limit)
+
+
 def _lever_balance(model: CornerModel, th: np.ndarray, om: np.ndarray, acc: np.ndarray | None):
     """q(phi): the generalized force of every element less the swingarm's inertia at (theta,
     theta_dot, theta_ddot) with the lever at angle phi, at rest relative to the swingarm."""
@@ -277,12 +287,7 @@ class Evaluator:
             for _ in range(iters):
                 q0 = model.generalized_force(model.snapshot(theta0, z, d, z, 0.0))
                 q1 = model.generalized_force(model.snapshot(theta0, z, d + 1e-7, z, 0.0))
-                slope = (q1 - q0) / 1e-7
-                if slope0 is not None:
-                    slope = np.where(np.abs(slope) > 0.05 * np.abs(slope0), slope, 0.2 * slope0)   # big steps out
-                ok = np.isfinite(slope) & (np.abs(slope) > 1e-3)
-                step = np.where(ok, q0 / np.where(ok, slope, 1.0), 0.0)
-                d = d - np.clip(step, -0.01, 0.01)
+                d = d - _guarded_step(q0, (q1 - q0) / 1e-7, slope0, 1e-3, 0.01)
         return d
 
     # -- evaluation ------------------------------------------------------------------------
@@ -316,12 +321,7 @@ class Evaluator:
         with np.errstate(all="ignore"):
             for _ in range(iters):
                 f0 = q(phi)
-                slope = (q(phi + 1e-6) - f0) / 1e-6
-                if slope0 is not None:
-                    slope = np.where(np.abs(slope) > 0.05 * np.abs(slope0), slope, 0.2 * slope0)   # big steps out
-                ok = np.isfinite(slope) & (np.abs(slope) > 1e-6)
-                step = np.where(ok, f0 / np.where(ok, slope, 1.0), 0.0)
-                phi = phi - np.clip(step, -0.05, 0.05)
+                phi = phi - _guarded_step(f0, (q(phi + 1e-6) - f0) / 1e-6, slope0, 1e-6, 0.05)
         return phi
 
     def _phi_slope(self, model: CornerModel, th, om, phi, acc) -> np.ndarray:
