@@ -27,9 +27,9 @@ setup(
         "console_scripts": [
             "vertex-suspension = vertex_suspension.cli:main",
             "vertex_suspension = vertex_suspension.cli:main",
-            "suspension_node = vertex_suspension.node:main",
-            "vertex-suspension-node = vertex_suspension.node:main",
-            "leveling_example = vertex_suspension.node:leveling_main",
+            "suspension_node = vertex_suspension.ros.node:main",
+            "vertex-suspension-node = vertex_suspension.ros.node:main",
+            "leveling_example = vertex_suspension.ros.node:leveling_main",
         ],
     },
 )

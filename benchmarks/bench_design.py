@@ -11,8 +11,10 @@ from __future__ import annotations
 import statistics
 import time
 
-from vertex_suspension import design, tune
-from vertex_suspension.params import load_config
+from vertex_suspension.tools import design
+
+from vertex_suspension.tools import tune
+from vertex_suspension.model.params import load_config
 
 
 def _median_s(fn, repeats: int = 3) -> float:

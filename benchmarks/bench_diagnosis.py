@@ -14,7 +14,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from vertex_suspension.params import load_config
+from vertex_suspension.model.params import load_config
 
 HERE = Path(__file__).resolve().parent
 
@@ -30,7 +30,7 @@ def _bundled():
 
 def _l14():
     from vertex_suspension.diagnosis import generate as G
-    from vertex_suspension.diagnosis import injected as I
+    from vertex_suspension.sim import injected as I
     p = load_config().corner("fr")
     eff = ("geometry", I.caster_bar_for_wheel(p, I.l14_wheel(p)))
     return p, G.generate(p, eff, G.BENCH_TRAIN, 11), G.generate(p, eff, G.BENCH_HOLDOUT, 12)

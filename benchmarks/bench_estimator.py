@@ -20,17 +20,18 @@ from pathlib import Path
 
 @functools.lru_cache(maxsize=None)
 def _bag() -> Path:
-    from vertex_suspension import scenarios as S
-    from vertex_suspension.params import load_config
+    from vertex_suspension.sim import scenarios as S
+    from vertex_suspension.ros import simulate as RS
+    from vertex_suspension.model.params import load_config
 
     d = Path(tempfile.mkdtemp(prefix="vertex_bench_")) / "sweep"
     run = S.run_sweep(load_config(), seed=1)
-    S.write_run(run, d, S.bag_metadata(run, 1, "", "vertex.yaml", []))
+    RS.write_run(run, d, RS.bag_metadata(run, 1, "", "vertex.yaml", []))
     return d
 
 
 def replay_realtime_factor() -> float:
-    from vertex_suspension import replay
+    from vertex_suspension.ros import replay
 
     bag = _bag()
     out = []

@@ -1,4 +1,4 @@
-"""Benchmarks of the compiled physics fast path (vertex_suspension.fast).
+"""Benchmarks of the compiled physics fast path (vertex_suspension.model.fast).
 
 Each figure is a median over a few repeats, measured after a warm-up call that triggers (or
 loads from the cache) the numba compilation, so JIT time is never in a figure. Setup that is
@@ -21,10 +21,10 @@ from typing import Callable
 
 import numpy as np
 
-from vertex_suspension import fast
-from vertex_suspension.dynamics import CornerModel, constant_actuator, impulse_torque
-from vertex_suspension.params import load_config
-from vertex_suspension.statics import equilibrium
+from vertex_suspension.model import fast
+from vertex_suspension.model.dynamics import CornerModel, constant_actuator, impulse_torque
+from vertex_suspension.model.params import load_config
+from vertex_suspension.model.statics import equilibrium
 
 CORNER = "fl"
 T_END = 10.0

@@ -17,10 +17,10 @@ import time
 
 import numpy as np
 
-from vertex_suspension.dynamics import CornerModel
+from vertex_suspension.model.dynamics import CornerModel
 from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator
-from vertex_suspension.params import load_config
-from vertex_suspension.synthetic import SensorModel, impulse_scenario, record
+from vertex_suspension.model.params import load_config
+from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record
 
 NAMES = ["fr", "fl", "rr", "rl"]
 _CACHE: dict = {}

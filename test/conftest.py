@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vertex_suspension.params import CornerParams, load_config
+from vertex_suspension.model.params import CornerParams, load_config
 
 
 @pytest.fixture(scope="session")

@@ -14,17 +14,17 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from .params import ConfigError, load_config
+from .model.params import ConfigError, load_config
 
 #: optional command modules, registered when present
-OPTIONAL_COMMAND_MODULES = ["vertex_suspension.design", "vertex_suspension.tune",
-                            "vertex_suspension.scenarios", "vertex_suspension.replay",
+OPTIONAL_COMMAND_MODULES = ["vertex_suspension.tools.design", "vertex_suspension.tools.tune",
+                            "vertex_suspension.ros.simulate", "vertex_suspension.ros.replay",
                             "vertex_suspension.diagnosis.cli"]
 
 
 def cmd_landmarks(config: str | None = None, corner: str = "fr", as_json: bool = False) -> int:
     """Print each model-side landmark beside the published value."""
-    from . import landmarks
+    from .tools import landmarks
 
     cp = load_config(config).corner(corner)
     values = landmarks.compute(cp)
@@ -36,9 +36,9 @@ def cmd_calibrate(config: str | None = None, out: str | None = None) -> int:
     """Re-fit the mount coordinates to the landmarks; write the configuration to ``out``."""
     import yaml
 
-    from ._yamledit import update_values
-    from .calibration import FREE, calibrate
-    from .params import default_config_path
+    from .model.yamledit import update_values
+    from .tools.calibration import FREE, calibrate
+    from .model.params import default_config_path
 
     src = Path(config) if config else default_config_path()
     raw = yaml.safe_load(src.read_text())

@@ -2,8 +2,8 @@
 unmodelled effect explains it, and how far the gap shrinks.
 
 * :mod:`.candidates` - the candidate library: force elements with parameters and bounds.
-* :mod:`.injected` - effects injected into the simulated ("real", SYNTHETIC) rover, each
-  implemented independently of the candidate meant to find it.
+* :mod:`vertex_suspension.sim.injected` (the simulation layer) - effects injected into the
+  simulated ("real", SYNTHETIC) rover.
 * :mod:`.data` - the data containers (quasi-static sweeps, impulse runs), built from
   synthetic recordings or from rosbag2 bags.
 * :mod:`.generate` - SYNTHETIC training / held-out data with effects injected.

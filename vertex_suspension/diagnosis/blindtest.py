@@ -22,9 +22,9 @@ from typing import Sequence
 
 import numpy as np
 
-from ..params import CornerParams
+from ..model.params import CornerParams
 from . import generate as G
-from . import injected
+from ..sim import injected
 from .engine import diagnose
 from .report import metrics, reduction
 

@@ -1,7 +1,7 @@
 """Candidate unmodelled effects: force elements of the physics core with parameters and bounds.
 
-Every candidate follows the plugin contract (:mod:`vertex_suspension.plugins`): a
-:class:`~vertex_suspension.elements.ForceElement` subclass built as ``Class(corner_params,
+Every candidate follows the plugin contract (:mod:`vertex_suspension.model.plugins`): a
+:class:`~vertex_suspension.model.elements.ForceElement` subclass built as ``Class(corner_params,
 **params)``, with a class attribute ``parameters = {name: (null, lower, upper)}`` where
 ``null`` is the value at which the effect vanishes exactly. Parameters may be floats or numpy
 arrays that broadcast with the snapshot (the diagnosis evaluates many parameter sets in one
@@ -21,8 +21,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..elements import ForceElement, Snapshot, dual_rate_energy, dual_rate_force, see_member_energy, see_member_force
-from ..params import CornerParams
+from ..model.elements import ForceElement, Snapshot, dual_rate_energy, dual_rate_force, see_member_energy, see_member_force
+from ..model.loads import member_zero, moved_wheel_gravity, nominal_wheel0, sprung_mass_terms, wheel_mass_terms
+from ..model.params import CornerParams
 
 Array = np.ndarray
 
@@ -46,52 +47,6 @@ class Candidate(ForceElement):
             setattr(self, name, params.get(name, null))
 
 
-# ---------------------------------------------------------------------------------------------
-def _grav_wheel(p: CornerParams, wx: Array, wy: Array) -> tuple[Array, Array]:
-    """Generalized force and potential of the sprung quarter + swingarm weight for a wheel
-    centre (wx, wy) (the swingarm's own centre of mass does not move)."""
-    g = p.rover.g
-    m = p.sprung_share_mass + p.rover.swingarm_mass
-    return g * m * wx, -g * m * wy
-
-
-def moved_wheel_gravity(p: CornerParams, wx: Array, wy: Array, nx: Array, ny: Array) -> tuple[Array, Array]:
-    """Change of the weight's generalized force and potential when the wheel centre sits at
-    (wx, wy) instead of the nominal (nx, ny)."""
-    q1, v1 = _grav_wheel(p, wx, wy)
-    q0, v0 = _grav_wheel(p, nx, ny)
-    return q1 - q0, v1 - v0
-
-
-def _mass_terms(p: CornerParams, theta: Array, wheel0: tuple[Array, Array]) -> tuple[Array, Array]:
-    """M and dM/dtheta of the sprung, unsprung and swingarm masses for a wheel at ``wheel0``
-    (swingarm frame); the swingarm inertia about its centre is left out (it cancels)."""
-    r = p.rover
-    c, s = np.cos(theta), np.sin(theta)
-    wx, wy = wheel0[0] * c - wheel0[1] * s, wheel0[0] * s + wheel0[1] * c
-    cx, cy = r.swingarm_length / 2 * c, r.swingarm_length / 2 * s
-    m_s, m_us, m_sw = p.sprung_share_mass, r.unsprung_mass, r.swingarm_mass
-    m = m_s * wx**2 + m_us * wy**2 + m_sw * ((cx - wx) ** 2 + cy**2)
-    dm = -2 * m_s * wx * wy + 2 * m_us * wy * wx + m_sw * (2 * (cx - wx) * (wy - cy) + 2 * cy * cx)
-    return m, dm
-
-
-def sprung_mass_terms(p: CornerParams, theta: Array, mass: Array) -> tuple[Array, Array]:
-    """M and dM/dtheta of an extra sprung mass (it follows the wheel centre horizontally, as
-    the sprung quarter does) for the nominal wheel point."""
-    n0 = nominal_wheel0(p)
-    c, s = np.cos(theta), np.sin(theta)
-    wx, wy = n0[0] * c - n0[1] * s, n0[0] * s + n0[1] * c
-    return mass * wx**2, -2.0 * mass * wx * wy
-
-
-def nominal_wheel0(p: CornerParams) -> tuple[float, float]:
-    r = p.rover
-    k0 = r.caster_angle - r.caster_reference_angle
-    return (r.swingarm_length + r.over_wheel_steering_length * np.sin(k0),
-            -r.over_wheel_steering_length * np.cos(k0))
-
-
 class WheelPointElement(Candidate):
     """Shared machinery: the wheel centre sits at ``self.wheel0()`` instead of the modelled
     point. Weight moment, potential and the mass matrix all follow the moved wheel."""
@@ -112,8 +67,8 @@ class WheelPointElement(Candidate):
         return moved_wheel_gravity(self.p, *self._w(k.theta))[1]
 
     def mass_correction(self, theta: Array) -> tuple[Array, Array]:
-        m1, dm1 = _mass_terms(self.p, theta, self.wheel0())
-        m0, dm0 = _mass_terms(self.p, theta, nominal_wheel0(self.p))
+        m1, dm1 = wheel_mass_terms(self.p, theta, self.wheel0())
+        m0, dm0 = wheel_mass_terms(self.p, theta, nominal_wheel0(self.p))
         return m1 - m0, dm1 - dm0
 
 
@@ -219,11 +174,6 @@ def _member_energy(p: CornerParams, delta: Array, rate_factor: Any = 1.0) -> Arr
     return see_member_energy(delta, sea)
 
 
-def member_zero(p: CornerParams) -> float:
-    """Member deflection at which the nominal member law passes through zero force."""
-    return 0.0 if p.load_cell else -p.sea.preload_force / p.sea.bushing_rate
-
-
 class BushingCompliance(Candidate):
     """Bushing and strap compliance: a linear rate factor on the strap/bushing side of the SEE
     (and on the load cell's bushings when one is fitted)."""
@@ -264,7 +214,7 @@ class MemberDeadband(Candidate):
 
     def __init__(self, p: CornerParams, **params: Any):
         super().__init__(p, **params)
-        from ..elements import SEEDamping
+        from ..model.elements import SEEDamping
         self._damping = SEEDamping(p)
 
     def _shifted(self, k: Snapshot) -> tuple[Array, Array, float]:

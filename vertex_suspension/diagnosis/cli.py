@@ -9,11 +9,11 @@ from typing import Sequence
 
 import numpy as np
 
-from ..params import ConfigError, load_config
+from ..model.params import ConfigError, load_config
 
 
 def _plugins(specs: Sequence[str]) -> list[type]:
-    from ..plugins import PluginError, fit_parameters, load_class
+    from ..model.plugins import PluginError, fit_parameters, load_class
     out = []
     for s in specs:
         try:

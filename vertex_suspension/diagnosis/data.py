@@ -11,8 +11,8 @@ Two kinds of measurement (chapter 4):
   from shortly before the impulse (found in the data) to ``post`` seconds after it. The
   actuator holds its length; ``theta0`` is the rest angle before the impulse.
 
-Adapters: :func:`from_recording` (a :class:`~vertex_suspension.synthetic.Recording`) and
-:func:`from_bag` (a rosbag2 bag with the rover's topics, read with ``rosbags``' AnyReader).
+Adapters: :func:`from_recording` (a :class:`~vertex_suspension.sim.synthetic.Recording`) and
+:func:`from_bag` (a rosbag2 bag with the rover's topics, read by :mod:`vertex_suspension.ros.bags`).
 Neither reads anything but the sensor streams: labels of injected effects that a synthetic
 bag may carry are never looked at.
 """
@@ -25,10 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..estimation.glitch import ENCODER_LSB, offline_filter
-
-SWINGARM_TOPIC = "/vertex/swingarm/joint_states"
-ACTUATOR_TOPIC = "/vertex/actuator/joint_states"
-LOAD_CELL_TOPIC = "/vertex/load_cell/{corner}"
+from ..interfaces import ACTUATOR_TOPIC, JOINT_STATE, SWINGARM_TOPIC, WRENCH_STAMPED, load_cell_topic, ns_to_s, s_to_ns
 
 
 @dataclass
@@ -171,7 +168,7 @@ def impulses_from_stream(name: str, t_enc, theta, corner: str = "fr", synthetic:
 
 
 def from_recording(rec, name: str | None = None, post: float = 2.5) -> Dataset:
-    """A :class:`~vertex_suspension.synthetic.Recording` (SYNTHETIC) as diagnosis data. Only the
+    """A :class:`~vertex_suspension.sim.synthetic.Recording` (SYNTHETIC) as diagnosis data. Only the
     sensor streams are used (never ``truth``)."""
     syn = bool(rec.meta.get("synthetic", False))
     name = name or str(rec.meta.get("scenario", "recording"))
@@ -187,37 +184,39 @@ def from_recording(rec, name: str | None = None, post: float = 2.5) -> Dataset:
 # rosbag2 bags
 # ---------------------------------------------------------------------------------------------
 def _stamp(msg, log_ns: int) -> float:
+    """The header stamp [s], or the log time where the logger left the stamp at zero."""
     st = getattr(getattr(msg, "header", None), "stamp", None)
     if st is not None and (st.sec or st.nanosec):
-        return st.sec + st.nanosec * 1e-9
-    return log_ns * 1e-9
+        return ns_to_s(int(st.sec) * 1_000_000_000 + int(st.nanosec))
+    return ns_to_s(log_ns)
 
 
 def read_bag_streams(path: str | Path, corner: str = "fr") -> dict[str, np.ndarray]:
-    """The swingarm encoder, drive-reported actuator length and load cell of one corner."""
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
+    """The swingarm encoder, drive-reported actuator length and load cell of one corner.
 
-    lc_topic = LOAD_CELL_TOPIC.format(corner=corner)
-    want = {SWINGARM_TOPIC, ACTUATOR_TOPIC, lc_topic}
+    A bag that cannot be read whole raises ``ValueError`` with the reader's reason."""
+    from ..ros.bags import BagReport, iter_bag
+
+    lc_topic = load_cell_topic(corner)
     out: dict[str, list] = {"enc_t": [], "enc_theta": [], "act_t": [], "act_d": [], "lc_t": [], "lc_f": []}
-    with AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        conns = [c for c in reader.connections if c.topic in want]
-        for conn, log_ns, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            t = _stamp(msg, log_ns)
-            if conn.topic == lc_topic:
-                out["lc_t"].append(t)
-                out["lc_f"].append(float(msg.wrench.force.x))
-                continue
-            names = list(msg.name)
-            if corner not in names:
-                continue
-            i = names.index(corner)
-            key = ("enc_t", "enc_theta") if conn.topic == SWINGARM_TOPIC else ("act_t", "act_d")
-            if len(msg.position) > i:
-                out[key[0]].append(t)
-                out[key[1]].append(float(msg.position[i]))
+    report = BagReport(str(path))
+    for m in iter_bag(path, topics=(SWINGARM_TOPIC, ACTUATOR_TOPIC, lc_topic), report=report):
+        msg = m.decoded
+        t = _stamp(msg, m.log_ns)
+        if m.topic == lc_topic:
+            out["lc_t"].append(t)
+            out["lc_f"].append(float(msg.wrench.force.x))
+            continue
+        names = list(msg.name)
+        if corner not in names:
+            continue
+        i = names.index(corner)
+        key = ("enc_t", "enc_theta") if m.topic == SWINGARM_TOPIC else ("act_t", "act_d")
+        if len(msg.position) > i:
+            out[key[0]].append(t)
+            out[key[1]].append(float(msg.position[i]))
+    if report.error is not None:
+        raise ValueError(f"{path}: {report.error}")
     return {k: np.asarray(v, float) for k, v in out.items()}
 
 
@@ -250,13 +249,12 @@ def is_sweep(t, theta) -> bool:
 
 
 def _bag_synthetic_flag(path: str | Path) -> bool:
-    import yaml
-    p = Path(path)
-    meta = p / "metadata.yaml" if p.is_dir() else p.parent / "metadata.yaml"
+    """The bag's ``custom_data['synthetic']`` flag (False where the bag has no metadata)."""
+    from ..ros.bags import BagError, custom_data, is_synthetic
+
     try:
-        info = yaml.safe_load(meta.read_text())["rosbag2_bagfile_information"]
-        return str((info.get("custom_data") or {}).get("synthetic", "")).lower() == "true"
-    except Exception:  # noqa: BLE001 - no metadata: unknown, treat as not synthetic
+        return is_synthetic(custom_data(path))
+    except (BagError, OSError, AttributeError, TypeError):
         return False
 
 
@@ -270,44 +268,36 @@ def load(paths: Sequence[str | Path], corner: str = "fr") -> Dataset:
 def write_bag(rec, path: str | Path, description: str = "") -> Path:
     """Write a SYNTHETIC recording as a small rosbag2 bag with the rover's topics (the bag's
     custom_data says it is synthetic). Used by the tests and the blind test's bag output."""
-    from rosbags.rosbag2 import Writer
-    from rosbags.typesys import Stores, get_typestore
+    from ..ros.bags import BagWriter, msg_class
 
-    ts = get_typestore(Stores.ROS2_JAZZY)
-    JointState = ts.types["sensor_msgs/msg/JointState"]
-    Wrench = ts.types["geometry_msgs/msg/WrenchStamped"]
-    Header = ts.types["std_msgs/msg/Header"]
-    Time = ts.types["builtin_interfaces/msg/Time"]
-    Vec = ts.types["geometry_msgs/msg/Vector3"]
-    W = ts.types["geometry_msgs/msg/Wrench"]
+    JointState, Wrench = msg_class(JOINT_STATE), msg_class(WRENCH_STAMPED)
+    Header, Time = msg_class("std_msgs/msg/Header"), msg_class("builtin_interfaces/msg/Time")
+    Vec, W = msg_class("geometry_msgs/msg/Vector3"), msg_class("geometry_msgs/msg/Wrench")
     path = Path(path)
     events = []
     corner = rec.corner
 
     def hdr(t: float):
-        sec = int(np.floor(t))
-        return Header(stamp=Time(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000), frame_id=corner)
+        ns = s_to_ns(t)
+        return Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=corner)
 
     for t, x, v in zip(rec.encoder_t, rec.encoder_theta, rec.encoder_velocity):
-        events.append((t, SWINGARM_TOPIC, "sensor_msgs/msg/JointState",
+        events.append((t, SWINGARM_TOPIC, JOINT_STATE,
                        JointState(header=hdr(t), name=[corner], position=np.array([x]), velocity=np.array([v]),
                                   effort=np.array([], float))))
     for t, d, v in zip(rec.actuator_t, rec.actuator_d, rec.actuator_velocity):
-        events.append((t, ACTUATOR_TOPIC, "sensor_msgs/msg/JointState",
+        events.append((t, ACTUATOR_TOPIC, JOINT_STATE,
                        JointState(header=hdr(t), name=[corner], position=np.array([d]), velocity=np.array([v]),
                                   effort=np.array([], float))))
     if rec.load_cell_t is not None:
         for t, f in zip(rec.load_cell_t, rec.load_cell_force):
-            events.append((t, LOAD_CELL_TOPIC.format(corner=corner), "geometry_msgs/msg/WrenchStamped",
+            events.append((t, load_cell_topic(corner), WRENCH_STAMPED,
                            Wrench(header=hdr(t), wrench=W(force=Vec(x=float(f), y=0.0, z=0.0),
                                                           torque=Vec(x=0.0, y=0.0, z=0.0)))))
     events.sort(key=lambda e: e[0])
-    with Writer(path, version=8) as w:
-        w.set_custom_data("synthetic", "true")
-        w.set_custom_data("description", description or "SYNTHETIC recording (vertex_suspension.synthetic)")
-        conns = {}
+    custom = {"synthetic": "true",
+              "description": description or "SYNTHETIC recording (vertex_suspension.sim.synthetic)"}
+    with BagWriter(path, custom) as w:
         for t, topic, mt, msg in events:
-            if topic not in conns:
-                conns[topic] = w.add_connection(topic, mt, typestore=ts)
-            w.write(conns[topic], int(round(t * 1e9)) + 1, ts.serialize_cdr(msg, mt))
+            w.write(topic, mt, s_to_ns(t) + 1, msg)
     return path

@@ -25,8 +25,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from .. import units as u
-from ..params import CornerParams
+from ..model import units as u
+from ..model.params import CornerParams
 from .candidates import CANDIDATES
 from .data import Dataset
 from .fit import FitState, independent_share, covariance, eval_with_jacobian, linear_starts, lockstep_lm

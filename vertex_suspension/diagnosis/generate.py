@@ -14,11 +14,11 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..dynamics import CornerModel, Inputs, Trajectory, simulate, stateful_elements
-from ..params import CornerParams
-from ..statics import equilibrium
-from ..synthetic import Recording, Scenario, SensorModel, record, sweep_scenario
-from . import injected
+from ..model.dynamics import CornerModel, Inputs, Trajectory, simulate, stateful_elements
+from ..model.params import CornerParams
+from ..model.statics import equilibrium
+from ..sim.synthetic import Recording, Scenario, SensorModel, record, sweep_scenario
+from ..sim import injected
 from .data import Dataset, from_recording
 
 EDGE = 0.01   #: s, rise and fall of the impulse torque

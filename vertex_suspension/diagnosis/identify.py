@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .. import units as u
-from .._yamledit import update_values
-from ..params import default_config_path, load_config
+from ..model import units as u
+from ..model.yamledit import update_values
+from ..model.params import default_config_path, load_config
 from .data import Dataset, ImpulseRun, SweepData
 from .engine import Diagnosis
 

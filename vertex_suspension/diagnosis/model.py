@@ -3,7 +3,7 @@
 One call evaluates many parameter sets: every candidate element is built once with parameter
 *arrays* (one value per batch member, the null value where a member does not use it), so a
 single quasi-static solve or a single RK4 integration (the numpy reference path,
-:func:`vertex_suspension.dynamics.simulate`) serves every candidate, every start and every
+:func:`vertex_suspension.model.dynamics.simulate`) serves every candidate, every start and every
 finite-difference perturbation at once.
 
 * Quasi-static (load cell fitted): at each measured block (theta, theta_dot) the lever angle
@@ -22,10 +22,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..dynamics import CornerModel, Inputs, rk4_step, simulate
-from ..params import CornerParams
-from ..plugins import fit_parameters
-from ..statics import quasi_static
+from ..model.dynamics import CornerModel, Inputs, rk4_step, simulate
+from ..model.params import CornerParams
+from ..model.plugins import fit_parameters
+from ..model.statics import quasi_static
 from .data import Dataset
 from .generate import pulse
 
@@ -148,7 +148,7 @@ def member_force(model: CornerModel, k, n_extra: int) -> np.ndarray:
 
 def rk4(model: CornerModel, inputs: Inputs, theta0: np.ndarray, t_end: float, dt_out: float,
         substeps: int) -> tuple[np.ndarray, np.ndarray]:
-    """The reference RK4 of :func:`vertex_suspension.dynamics.simulate` for a batch, returning
+    """The reference RK4 of :func:`vertex_suspension.model.dynamics.simulate` for a batch, returning
     only theta; a member that diverges becomes NaN instead of stopping the whole batch."""
     n_out = int(round(t_end / dt_out)) + 1
     h = dt_out / substeps

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import units as u
+from ..model import units as u
 from . import where
 from .engine import THRESHOLD, Diagnosis, Fit
 from .fit import FitState

@@ -14,8 +14,8 @@ from typing import Sequence
 import numpy as np
 from scipy import stats
 
-from .. import units as u
-from ..dynamics import REGIME_TEXT
+from ..model import units as u
+from ..model.dynamics import REGIME_TEXT
 from .fit import independent_share
 from .model import Evaluator
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..dynamics import CornerModel
-from ..statics import quasi_static
+from ..model.dynamics import CornerModel
+from ..model.statics import quasi_static
 
 
 def phi_eq_3_35(model: CornerModel, theta: np.ndarray, d: np.ndarray) -> np.ndarray:

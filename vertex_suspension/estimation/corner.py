@@ -29,14 +29,14 @@ from typing import Callable
 
 import numpy as np
 
-from .. import units as u
-from ..dynamics import CornerModel, member_outputs
+from ..model import units as u
+from ..model.dynamics import CornerModel, member_outputs
 from .glitch import ENCODER_LSB
 from .ukf import UnscentedFilter, _chi2_ppf
 
 try:
     from . import fastukf as _fk
-    from .fastprocess import FastProcess as _FastProcess
+    from ..model.fastprocess import FastProcess as _FastProcess
 except ImportError:          # numba unavailable: the numpy path serves
     _fk = None
     _FastProcess = None
@@ -169,7 +169,7 @@ class CornerEstimator:
         self.t: float | None = None
         if process is None:
             try:
-                from .fastprocess import FastProcess, supports
+                from ..model.fastprocess import FastProcess, supports
                 process = FastProcess(self) if supports(model) else None
             except ImportError:       # numba unavailable: the numpy path serves
                 process = None
@@ -529,7 +529,7 @@ class CornerEstimator:
         """Use another model (same corner, e.g. a new load share) from the next step on."""
         self.model = model
         if hasattr(self._process, "pv"):
-            from .. import fast
+            from ..model import fast
             self._process.pv = fast.pack(model.params)  # type: ignore[attr-defined]
 
     def reset(self) -> None:

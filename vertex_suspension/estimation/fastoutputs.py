@@ -8,11 +8,11 @@ points in one compiled call, for the nominal model only (the estimator uses it e
 process model is the compiled :class:`~.fastprocess.FastProcess`; models with extra elements keep
 the numpy path).
 
-The kinematics are those of :func:`vertex_suspension.fast._generalized_force` (the loop closure
+The kinematics are those of :func:`vertex_suspension.model.fast._generalized_force` (the loop closure
 composed from the triangle, ``sqrt(x*x + y*y)`` lengths), the acceleration is that kernel's with
 the reference's behaviour where the loop cannot close (clipped, not NaN), and the force laws are
 the elements' (``see_member_force``, ``dual_rate_force``, ``SEEDamping``, ``member_outputs``,
-``margin_values``). ``test/test_fastoutputs.py`` checks both against the numpy reference on random
+``margin_values``). ``test/estimation/test_fastoutputs.py`` checks both against the numpy reference on random
 states of the load-cell and the SEE corner (agreement to a few 1e-12 relative).
 """
 from __future__ import annotations
@@ -21,8 +21,8 @@ import math
 
 import numpy as np
 
-from .. import fast
-from ..fast import (I_ACT_ARM_X, I_ACT_ARM_Y, I_BRANCH, I_BUSH_C_NEG, I_BUSH_C_POS, I_COM0_X, I_COM0_Y,
+from ..model import fast
+from ..model.fast import (I_ACT_ARM_X, I_ACT_ARM_Y, I_BRANCH, I_BUSH_C_NEG, I_BUSH_C_POS, I_COM0_X, I_COM0_Y,
                     I_COS_ALPHA_ACT_ARM, I_G, I_GO_ARM_X, I_GO_ARM_Y, I_GO_CHASSIS_X, I_GO_CHASSIS_Y,
                     I_GO_CROSSOVER, I_GO_K_EQ, I_GO_K_LOWER, I_GO_PRELOAD, I_GO_UNCOMPRESSED,
                     I_LEVER_PIVOT_X, I_LEVER_PIVOT_Y, I_LOAD_CELL, I_LOAD_CELL_RATE, I_M_S, I_M_SW, I_M_US,

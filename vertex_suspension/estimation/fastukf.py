@@ -26,7 +26,7 @@ The expressions and their order are the reference's. The reference's weighted su
 products go through BLAS, whose summation order and use of FMA are not specified, and its
 exponentials through numpy's SIMD ``exp``; here the sums run in index order and ``exp`` is
 libm's. The two paths therefore agree to a few ulp per step, not bit for bit
-(``test/test_fastukf.py`` checks 1e-12 relative per step and 1e-9 over whole runs, and equal
+(``test/estimation/test_fastukf.py`` checks 1e-12 relative per step and 1e-9 over whole runs, and equal
 counts, decisions and validity flags).
 """
 from __future__ import annotations
@@ -35,9 +35,9 @@ import math
 
 import numpy as np
 
-from .. import fast
+from ..model import fast
 from .fastoutputs import _point
-from .fastprocess import _propagate
+from ..model.fastprocess import _propagate
 
 # status codes
 OK = 0

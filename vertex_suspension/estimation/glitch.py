@@ -22,7 +22,7 @@ on the same state held in two small arrays. :class:`StreamingGlitchFilter` decid
 one compiled call too (:func:`_decide_window`) and keeps the residuals' running median in a
 sorted list. Both are built from the same compiled fits as the per-fit code, so their decisions
 and residuals are those of the filter as first written (:meth:`StreamingGlitchFilter._decide_reference`:
-per-fit calls and ``np.median``) bit for bit; ``test/test_glitch.py`` checks it.
+per-fit calls and ``np.median``) bit for bit; ``test/estimation/test_glitch.py`` checks it.
 """
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def _ssr_np(ts: np.ndarray, xs: np.ndarray) -> float:
 
 
 try:
-    from .. import fast as _fast
+    from ..model import fast as _fast
 
     @_fast._jit()
     def _normal(tt, xs, deg):
@@ -487,7 +487,7 @@ class CompiledGlitchFilter(StreamingGlitchFilter):
     """:class:`StreamingGlitchFilter` with each push decided in one compiled call
     (:func:`_push_nb`): the same state (the pending samples, the last three accepted ones, the
     residual history and its sorted absolute values) held in two small arrays. The decisions
-    and residuals are the reference class's bit for bit (``test/test_glitch.py``).
+    and residuals are the reference class's bit for bit (``test/estimation/test_glitch.py``).
     """
 
     def __init__(self, *args, **kwargs):

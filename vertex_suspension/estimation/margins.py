@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import units as u
-from ..dynamics import CornerModel, member_outputs
+from ..model import units as u
+from ..model.dynamics import CornerModel, member_outputs
 
 MARGINS = ("sag_margin", "actuator_margin", "tension_margin", "travel_margin_low", "travel_margin_high")
 

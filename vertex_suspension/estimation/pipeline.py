@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..dynamics import CornerModel
+from ..model.dynamics import CornerModel
 from .corner import CornerEstimate, CornerEstimator, EstimatorSettings
 from .glitch import make_glitch_filter
 
@@ -130,7 +130,7 @@ class CornerPipeline:
 
 def run_recording(model: CornerModel, rec, settings: PipelineSettings | None = None,
                   use_velocity: bool = True):
-    """Feed a (synthetic) :class:`~vertex_suspension.synthetic.Recording` through the pipeline
+    """Feed a (synthetic) :class:`~vertex_suspension.sim.synthetic.Recording` through the pipeline
     in arrival order; return the estimates and the counts."""
     pipe = CornerPipeline(model, settings)
     events = [(t, 0, i) for i, t in enumerate(rec.actuator_t)]

@@ -18,7 +18,7 @@ Quasi-static: inertial forces of the chassis are not included.
 geometry (pivot position, wheel centre, track) derived once with the functions above, and the
 tip-over margin and load shares of a set of swingarm angles in one compiled call (numba; the
 functions above are the numpy reference, and the fallback without numba). The two agree to
-1e-12 (``test/test_vehicle_fast.py``).
+1e-12 (``test/estimation/test_vehicle_fast.py``).
 """
 from __future__ import annotations
 
@@ -28,8 +28,8 @@ from typing import Mapping
 
 import numpy as np
 
-from ..kinematics import Geometry
-from ..params import CornerParams
+from ..model.kinematics import Geometry
+from ..model.params import CornerParams
 
 ORDER = ("fr", "fl", "rl", "rr")       #: counter-clockwise seen from above
 SIGN = {"fr": (1.0, -1.0), "fl": (1.0, 1.0), "rr": (-1.0, -1.0), "rl": (-1.0, 1.0)}
@@ -122,7 +122,7 @@ def load_shares(contacts: dict[str, np.ndarray], com: np.ndarray, gravity: np.nd
 # the estimator's per-step vehicle quantities: constant geometry cached, compiled arithmetic
 # ---------------------------------------------------------------------------------------------
 try:
-    from .. import fast as _fast
+    from ..model import fast as _fast
 
     @_fast._jit()
     def _contacts(thetas, geo, out):

@@ -24,16 +24,14 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ..dynamics import CornerModel
-from ..params import CORNER_NAMES, VertexConfig
+from ..model.dynamics import CornerModel
+from ..interfaces import CORNER_NAMES, FORCE_QUANTITIES, STATE_QUANTITIES, TOPICS
+from ..model.params import VertexConfig
 from .corner import OUTPUTS
 from .margins import MARGINS, MarginSettings, corner_margins
 from .pipeline import CornerPipeline, PipelineSettings
 from .vehicle import VehicleGeometry
 
-STATE_QUANTITIES = ("theta", "theta_dot", "phi", "phi_dot", "tau", "actuator_offset")
-FORCE_QUANTITIES = ("see_force", "go_force", "actuator_force", "wheel_load")
-TOPICS = ("estimates", "forces", "margins", "regime", "vehicle")
 
 
 _N_EST, _N_FORCE, _N_MARGIN = len(STATE_QUANTITIES), len(FORCE_QUANTITIES), len(MARGINS)

@@ -1,0 +1,78 @@
+"""Diagnosis (issue 5): chapter 4's L14 case and a small, real blind test. SYNTHETIC data."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from vertex_suspension.model import units as u
+from vertex_suspension.diagnosis import blindtest
+from vertex_suspension.diagnosis import generate as G
+from vertex_suspension.sim import injected as I
+from vertex_suspension.diagnosis.engine import diagnose
+from vertex_suspension.diagnosis.identify import write_config
+from vertex_suspension.diagnosis.report import build, equivalents
+from vertex_suspension.model.params import load_config
+
+
+@pytest.fixture(scope="module")
+def l14(fr):
+    """The rover of chapter 4: the caster-adjustment bar puts the wheel where the identified
+    lengths of L14 (32.09 / 25.98 in) do."""
+    eff = ("geometry", I.caster_bar_for_wheel(fr, I.l14_wheel(fr)))
+    tr = G.generate(fr, eff, G.SMALL_TRAIN, seed=41)
+    ho = G.generate(fr, eff, G.SMALL_HOLDOUT, seed=42)
+    return diagnose(fr, tr, ho, progress=False)
+
+
+def test_l14_is_diagnosed_as_geometry_not_mass_or_friction(l14):
+    d = l14
+    assert d.selected and d.selected[0] == "geometry"
+    assert "mass" not in d.selected and "friction" not in d.selected
+    assert d.singles["geometry"].score > d.singles["mass"].score > 0
+    eq = equivalents(d, d.singles["geometry"])
+    # the moment arm at the caster reference angle, as L14's lengths give it
+    k0 = d.params.rover.caster_angle - d.params.rover.caster_reference_angle
+    arm = eq["swingarm_length_in"] + eq["over_wheel_steering_length_in"] * np.sin(k0)
+    assert arm == pytest.approx(32.09 + 25.98 * np.sin(k0), abs=0.5)
+    rep = build(d)
+    assert rep["final"]["holdout_reduction"] > 0.7
+    assert rep["flagged_regions"]
+
+
+def test_identify_writes_a_loadable_as_built_config(l14, tmp_path):
+    path, notes = write_config(l14, tmp_path / "as_built.yaml")
+    cp = load_config(path).corner("fr")
+    assert cp.rover.swingarm_length < 34.4 * u.IN or cp.rover.over_wheel_steering_length < 27.9 * u.IN
+    text = path.read_text()
+    assert "SYNTHETIC" in text and "(L10)" in text        # marked, and the file's comments kept
+
+
+def test_small_blind_test_and_no_gap_on_effect_free_data(fr, tmp_path):
+    """Two hidden trials (one effect drawn at random, one effect-free), scored after the
+    diagnosis; the effect-free one must report "no significant gap"."""
+    from vertex_suspension.diagnosis import report
+    res = blindtest.run(fr, 2, seed=7, out=tmp_path, train=G.SMALL_TRAIN, hold=G.SMALL_HOLDOUT, progress=False,
+                        keep=True)
+    saved = json.loads((tmp_path / "blindtest.json").read_text())
+    for key in ("trials", "top1_accuracy", "top1_accuracy_per_effect", "median_holdout_reduction",
+                "false_alarm_rate", "confusion"):
+        assert key in saved
+    assert saved["trials"] == 2
+    assert sum(sum(row.values()) for row in saved["confusion"].values()) == 2
+    truths = [r["truth"] for r in res["results"]]
+    assert "none" in truths and len(set(truths)) == 2
+    assert res["false_alarm_rate"] == 0.0
+    assert res["top1_accuracy"] == 1.0
+    assert res["median_holdout_reduction"] > 0.7
+    null = next(r for r in res["results"] if r["truth"] == "none")
+    out = tmp_path / "null_report"
+    rep = report.write(null["_diagnosis"], out)
+    assert rep["verdict"] == report.NO_GAP and rep["selected"] == []
+    assert rep["synthetic_data"] is True and "SYNTHETIC" in (out / "report.md").read_text()
+    for key in ("regions", "candidates", "selected", "baseline", "final"):
+        assert key in rep
+    for c in rep["candidates"]:
+        assert {"name", "parameters", "train_rmse", "holdout_rmse", "holdout_reduction", "score"} <= set(c)
+        assert c["score"] < 25.0

@@ -1,0 +1,106 @@
+"""Configuration loading: SI conversion once at load, and clear errors naming the key."""
+from __future__ import annotations
+
+import copy
+import math
+
+import pytest
+import yaml
+
+from vertex_suspension.model import units as u
+from vertex_suspension.model.params import ConfigError, default_config_path, parse_config
+
+
+@pytest.fixture
+def raw():
+    return yaml.safe_load(default_config_path().read_text())
+
+
+def test_loads_in_si(fr):
+    assert fr.rover.swingarm_length == pytest.approx(34.5 * 0.0254)
+    assert fr.rover.sprung_mass == pytest.approx(1400 * 0.45359237)      # weight in lbs -> kg
+    assert fr.go.k_upper == pytest.approx(200 * 4.4482216152605 / 0.0254)
+    assert fr.sea.preload_force == pytest.approx(550 * u.LBF)            # L8
+    assert fr.go.crossover_deflection == pytest.approx(9.3125 * u.IN)    # errata 2
+    assert fr.load_cell and fr.rover.planet_g == 1.0
+
+
+def test_nonlinear_damping_unit_depends_on_exponent(raw):
+    raw = copy.deepcopy(raw)
+    raw["Gravity_Offset_Spring"]["GO_damping_coefficient_pos"] = 10.0
+    raw["Gravity_Offset_Spring"]["GO_damping_exponent_pos"] = 0.5
+    go = parse_config(raw).corner("fl").go
+    # F = c |v|^(1.5): at v = 1 in/s the force must be 10 lbf
+    v = 1.0 * u.IN
+    assert go.damping_coeff_pos * v**1.5 == pytest.approx(10.0 * u.LBF)
+    assert u.damping_coeff_from_si(go.damping_coeff_pos, 0.5) == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("section,key,value,needle", [
+    ("Rover", "swingarm_mass", -50.0, "Rover.swingarm_mass"),
+    ("Rover", "sprung_mass", float("nan"), "Rover.sprung_mass"),
+    ("Rover", "wheel_radius", float("inf"), "Rover.wheel_radius"),
+    ("Prismatic_SEA", "spring_constant", -400.0, "Prismatic_SEA.spring_constant"),
+    ("Gravity_Offset_Spring", "spring_constants", [200.0, -400.0], "Gravity_Offset_Spring.spring_constants"),
+    ("Gravity_Offset_Spring", "GO_damping_exponent_neg", -1.0, "GO_damping_exponent_neg"),
+    ("Rover", "planet_g", 0.0, "Rover.planet_g"),
+    ("Rover", "swingarm_range", [0.5, 0.1], "swingarm_range"),
+    ("Rover", "caster_angle", "zero", "Rover.caster_angle"),
+])
+def test_bad_values_name_the_key(raw, section, key, value, needle):
+    raw = copy.deepcopy(raw)
+    raw[section][key] = value
+    with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
+        parse_config(raw)
+
+
+def test_unknown_and_missing_keys(raw):
+    bad = copy.deepcopy(raw)
+    bad["Rover"]["swingarm_lenght"] = 34.5
+    with pytest.raises(ConfigError, match="unknown key.*swingarm_lenght"):
+        parse_config(bad)
+    bad = copy.deepcopy(raw)
+    del bad["Prismatic_SEA"]["SEA_bushing_rate"]
+    with pytest.raises(ConfigError, match="missing key.*SEA_bushing_rate"):
+        parse_config(bad)
+    bad = copy.deepcopy(raw)
+    bad["Corners"]["xx"] = {}
+    with pytest.raises(ConfigError, match="unknown corner 'xx'"):
+        parse_config(bad)
+    bad = copy.deepcopy(raw)
+    del bad["Gravity_Offset_Spring"]
+    with pytest.raises(ConfigError, match="missing section"):
+        parse_config(bad)
+
+
+def test_damper_that_cannot_reach_its_mounts(raw):
+    bad = copy.deepcopy(raw)
+    bad["Gravity_Offset_Spring"]["chassis_mounting_point"] = [-1.8, 45.0]
+    with pytest.raises(ConfigError, match="cannot reach its mounts"):
+        parse_config(bad)
+
+
+def test_range_the_actuator_stroke_cannot_produce(raw):
+    bad = copy.deepcopy(raw)
+    bad["Prismatic_SEA"]["min_length"] = bad["Prismatic_SEA"]["max_length"] - 3.0   # 3 in stroke
+    with pytest.raises(ConfigError, match="actuator stroke cannot produce"):
+        parse_config(bad)
+
+
+def test_see_that_does_not_fit_its_mounts(raw):
+    bad = copy.deepcopy(raw)
+    bad["Prismatic_SEA"]["uncompressed_length"] = 18.0
+    with pytest.raises(ConfigError, match="uncompressed_length"):
+        parse_config(bad)
+
+
+def test_crossover_rings_beyond_reach(raw):
+    bad = copy.deepcopy(raw)
+    bad["Gravity_Offset_Spring"]["rate_changeover"] = 30.0
+    with pytest.raises(ConfigError, match="rate_changeover"):
+        parse_config(bad)
+
+
+def test_frozen(fr):
+    with pytest.raises(Exception):
+        fr.rover.swingarm_length = 1.0  # type: ignore[misc]

@@ -1,0 +1,1 @@
+"""model layer of vertex_suspension (see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""ros layer of vertex_suspension (see docs/architecture.md)."""

@@ -1,0 +1,315 @@
+"""The live rclpy nodes: the suspension estimator and an example leveling-controller consumer.
+
+This is the only module of the package that imports rclpy. Everything the estimator node does
+with a message is :class:`~vertex_suspension.ros.messages.MessageAdapter`'s (shared with the offline
+replay); this module adds the ROS plumbing:
+
+* parameters from :data:`~vertex_suspension.ros.node_params.PARAMETERS`, declared with descriptors
+  (unit in the description, ranges), loadable from ``config/estimator.yaml``, every change
+  checked in the on-set callback (a refusal carries the reason); an accepted change rebuilds
+  and resets the estimator;
+* subscriptions with the sensor-data QoS (best effort), outputs reliable;
+* a staleness watchdog: when every swingarm message stops, it publishes the outputs at the
+  extrapolated data time, invalid once the data are older than ``stale_timeout`` (a corner whose
+  encoder or actuator alone stops turns invalid in the next swingarm message already), and
+  ``/diagnostics`` says which stream is stale and for how long; valid again when data return;
+* ``/vertex/suspension/reset`` (``std_srvs/Trigger``), and the estimator's own reset on stamps that
+  jump backwards (a looping bag, sim time);
+* malformed messages counted by reason in ``/diagnostics``; no message can stop the node.
+
+Console scripts: ``suspension_node`` / ``vertex-suspension-node`` and ``leveling_example``
+(``ros2 run vertex_suspension suspension_node --ros-args --params-file config/estimator.yaml``).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections import deque
+from typing import Any, Sequence
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Bool, Header, String
+from std_srvs.srv import Trigger
+
+from . import messages as M
+from . import node_params as P
+from ..estimation.vehicle_estimator import Frame
+
+RCLPY_TYPES = M.MessageTypes(JointState=JointState, Header=Header, Time=Time, DiagnosticArray=DiagnosticArray,
+                             DiagnosticStatus=DiagnosticStatus, KeyValue=KeyValue, array=lambda v: v,
+                             level=lambda n: bytes([int(n)]))
+
+
+def reliable(depth: int) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def _descriptor(p: P.Param) -> ParameterDescriptor:
+    d = ParameterDescriptor(name=p.name, description=f"{p.description} [{p.unit}]", read_only=not p.runtime)
+    if p.kind == "double" and p.lo is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(p.lo), to_value=float(p.hi), step=0.0)]
+    elif p.kind == "int" and p.lo is not None:
+        d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=1)]
+    if p.name == "corners":
+        d.additional_constraints = "a non-empty subset of fr, fl, rr, rl"
+    return d
+
+
+def warm_up(values: dict[str, Any]) -> None:
+    """Run a throw-away estimator over a few samples so that the compiled kernels are loaded
+    (numba cache) before the first real message: the first outputs then come as fast as the rest."""
+    est = P.make_estimator(values)
+    names = list(est.corner_names)
+    for c in names:
+        p = est.config.corner(c)
+        break
+    from ..model.kinematics import Geometry
+    g = Geometry.from_params(p)
+    theta = 0.26
+    d = float(g.actuator_length(theta, 0.0)[0])
+    load_cells = [c for c in names if est.config.corner(c).load_cell]
+    for k in range(8):
+        st = 1_000_000_000 + k * 10_000_000
+        est.actuator(st, names, [d] * len(names), [0.0] * len(names))
+        for c in load_cells:                 # the load-cell update's kernel too
+            est.load_cell(c, st, 0.0)
+        est.imu(st, 0.0, 0.0, 0.0, 1.0)
+        est.swingarm(st, names, [theta] * len(names))
+
+
+class SuspensionNode(Node):
+    """The estimator on live topics (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any):
+        super().__init__(P.NODE_NAME, **kwargs)
+        for p in P.PARAMETERS:
+            self.declare_parameter(p.name, p.default, _descriptor(p))
+        values = {p.name: self.get_parameter(p.name).value for p in P.PARAMETERS}
+        values["corners"] = list(values["corners"])
+        reason = P.check(values)
+        if reason:
+            self.get_logger().error(f"parameters refused at start ({reason}); using the defaults")
+            values = P.defaults()
+        self._values = values
+        warm_up(values)
+        self.estimator = P.make_estimator(values)
+        self.adapter = M.MessageAdapter(self.estimator)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        depth = int(values["qos_depth"])
+        self._pubs = {k: self.create_publisher(JointState, topic, reliable(depth))
+                      for k, topic in M.OUTPUT_TOPICS.items()}
+        self._diag_pub = self.create_publisher(DiagnosticArray, M.DIAGNOSTICS_TOPIC, reliable(depth))
+        # the sensor-data QoS (best effort, volatile, keep last), with the configured depth
+        sensor = QoSProfile(history=qos_profile_sensor_data.history, depth=depth,
+                            reliability=qos_profile_sensor_data.reliability,
+                            durability=qos_profile_sensor_data.durability)
+        # created in this order so that, when several are ready at once, the swingarm message
+        # (which produces the outputs) is handled after the other inputs of the same instant
+        self.create_subscription(JointState, M.ACTUATOR_TOPIC, self.adapter.actuator, sensor)
+        for c in P.CORNER_NAMES:
+            self.create_subscription(WrenchStamped, M.load_cell_topic(c),
+                                     lambda msg, c=c: self.adapter.load_cell(c, msg), sensor)
+        self.create_subscription(Imu, M.IMU_TOPIC, self.adapter.imu, sensor)
+        self.create_subscription(JointState, M.SWINGARM_TOPIC, self._on_swingarm, sensor)
+        self.create_service(Trigger, M.RESET_SERVICE, self._on_reset)
+        self.latencies: deque[float] = deque(maxlen=1000)   # ms, stamp to publication
+        self._last_stamp: int | None = None       # newest input stamp seen [ns]
+        self._last_wall = 0                       # monotonic time it arrived [ns]
+        self._last_publish_wall = 0
+        self._stale_reported = False
+        self._timers: list[Any] = []
+        self._make_timers()
+        self.get_logger().info(f"estimating corners {', '.join(values['corners'])}; outputs under "
+                               f"{M.OUTPUT_NAMESPACE}, health on {M.DIAGNOSTICS_TOPIC}")
+
+    # -- timers ------------------------------------------------------------------------------
+    def _make_timers(self) -> None:
+        for t in self._timers:
+            self.destroy_timer(t)
+        self._timers = [self.create_timer(float(self._values["watchdog_period"]), self._watchdog),
+                        self.create_timer(float(self._values["diagnostics_period"]), self._publish_diagnostics)]
+
+    def _data_now(self) -> int | None:
+        """The data clock now: the newest input stamp plus the time since it arrived."""
+        if self._last_stamp is None:
+            return None
+        return self._last_stamp + (time.monotonic_ns() - self._last_wall)
+
+    def _watchdog(self) -> None:
+        try:
+            if self._last_stamp is None:
+                return
+            now = time.monotonic_ns()
+            timeout_ns = int(float(self._values["stale_timeout"]) * 1e9)
+            if now - self._last_publish_wall < timeout_ns:
+                return
+            stamp = self._data_now()
+            assert stamp is not None
+            stamp = max(stamp, self._last_stamp + timeout_ns + 1)   # past the timeout, by construction
+            gap = (stamp - self._last_stamp) * 1e-9
+            # past the filter's prediction horizon there is nothing to predict: all invalid
+            frames = self.estimator.frames(stamp) if gap <= 1.0 else self._invalid(stamp)
+            self._publish(frames)
+            self._last_publish_wall = now
+            if not self._stale_reported:
+                self._stale_reported = True
+                self.estimator.counts["watchdog: all swingarm data stopped"] += 1
+                self._publish_diagnostics()
+        except Exception as exc:  # noqa: BLE001 - the node stays up
+            self.estimator.counts[f"watchdog:error ({type(exc).__name__})"] += 1
+
+    def _invalid(self, stamp: int) -> list[Frame]:
+        out = []
+        for f in self.estimator.frames(self._last_stamp or stamp):
+            n = len(f.names)
+            out.append(Frame(f.topic, stamp, f.names, [math.nan] * n, [math.nan] * n, [False] * n))
+        return out
+
+    # -- inputs and outputs ------------------------------------------------------------------
+    def _seen(self, msg: Any) -> None:
+        try:
+            st = M.stamp_ns(msg.header)
+        except Exception:  # noqa: BLE001 - counted by the adapter
+            return
+        self._last_stamp = st
+        self._last_wall = time.monotonic_ns()
+
+    def _on_swingarm(self, msg: JointState) -> None:
+        frames = self.adapter.swingarm(msg)
+        self._seen(msg)
+        if frames:
+            self._publish(frames)
+            # latency from the measurement stamp to the last output's publication (system clock)
+            self.latencies.append((time.time_ns() - frames[0].stamp_ns) * 1e-6)
+            self._last_publish_wall = time.monotonic_ns()
+            self._stale_reported = False
+
+    def _publish(self, frames: Sequence[Frame]) -> None:
+        for f in frames:
+            self._pubs[f.topic].publish(M.joint_state(RCLPY_TYPES, f))
+
+    def _publish_diagnostics(self) -> None:
+        try:
+            stamp = self._data_now()
+            if stamp is None:
+                stamp = self.get_clock().now().nanoseconds
+            health = self.estimator.health(stamp)
+            if self.latencies:
+                lat = sorted(self.latencies)
+                health["vehicle"]["latency stamp to publication, median [ms]"] = f"{lat[len(lat) // 2]:.3f}"
+                health["vehicle"]["latency stamp to publication, max [ms]"] = f"{lat[-1]:.3f}"
+                health["vehicle"]["latency samples"] = str(len(lat))
+            self._diag_pub.publish(M.diagnostic_array(RCLPY_TYPES, stamp, health))
+        except Exception as exc:  # noqa: BLE001
+            self.estimator.counts[f"diagnostics:error ({type(exc).__name__})"] += 1
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.estimator.reset("service")
+        response.success = True
+        response.message = "estimator reset; the corners re-initialise from the next samples"
+        self.get_logger().info("reset by service")
+        self._publish_diagnostics()
+        return response
+
+    # -- parameters --------------------------------------------------------------------------
+    def _on_set_parameters(self, params: Sequence[Any]) -> SetParametersResult:
+        new = dict(self._values)
+        for p in params:
+            if p.name not in P.BY_NAME:
+                return SetParametersResult(successful=False, reason=f"{p.name}: unknown parameter")
+            new[p.name] = list(p.value) if p.name == "corners" else p.value
+        reason = P.check(new)
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
+        try:
+            estimator = P.make_estimator(new)
+        except Exception as exc:  # noqa: BLE001
+            return SetParametersResult(successful=False, reason=f"cannot build the estimator: {exc}")
+        estimator.counts.update(self.estimator.counts)
+        estimator.counts["reset:parameters changed"] += 1
+        timers = any(new[k] != self._values[k] for k in ("watchdog_period", "diagnostics_period"))
+        self._values = new
+        self.estimator = estimator
+        self.adapter.estimator = estimator
+        if timers:
+            self._make_timers()
+        return SetParametersResult(successful=True)
+
+
+class LevelingConsumer(Node):
+    """Example leveling-controller consumer: acts on valid margins only.
+
+    Subscribes ``/vertex/suspension/margins``; publishes ``/vertex/leveling/hold`` (``std_msgs/Bool``,
+    True = hold the leveling motion) and ``/vertex/leveling/reason`` (``std_msgs/String``) for each
+    margins message, and logs when the decision changes. It holds when any margin it needs is
+    invalid, missing, or below its threshold (parameters ``<margin>_min``, SI).
+    """
+
+    def __init__(self, **kwargs: Any):
+        super().__init__("leveling_example", **kwargs)
+        self.thresholds = {}
+        for q, v in M.DEFAULT_LEVELING_THRESHOLDS.items():
+            self.declare_parameter(f"{q}_min", float(v), ParameterDescriptor(
+                description=f"hold below this {q} [SI: N m, N or rad]"))
+            self.thresholds[q] = float(self.get_parameter(f"{q}_min").value)
+        self.declare_parameter("corners", list(P.CORNER_NAMES))
+        self.corners = list(self.get_parameter("corners").value)
+        self.hold_pub = self.create_publisher(Bool, "/vertex/leveling/hold", reliable(10))
+        self.reason_pub = self.create_publisher(String, "/vertex/leveling/reason", reliable(10))
+        self.create_subscription(JointState, M.OUTPUT_TOPICS["margins"], self._on_margins, reliable(10))
+        self.hold: bool | None = None
+        self.decisions = 0
+
+    def _on_margins(self, msg: JointState) -> None:
+        _, names, values, _, valid = M.joint_state_fields(msg)
+        hold, reasons = M.leveling_decision(names, values, valid, self.thresholds, self.corners)
+        self.decisions += 1
+        self.hold_pub.publish(Bool(data=hold))
+        self.reason_pub.publish(String(data="; ".join(reasons) if hold else "ok"))
+        if hold != self.hold:
+            if hold:
+                self.get_logger().warn(f"HOLD leveling: {'; '.join(reasons[:4])}")
+            else:
+                self.get_logger().info("margins valid and above thresholds: leveling may move")
+            self.hold = hold
+
+
+def _spin(node_cls: type, args: Sequence[str] | None) -> int:
+    rclpy.init(args=args)
+    node = node_cls()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """``suspension_node``: the estimator node."""
+    return _spin(SuspensionNode, args if args is not None else sys.argv)
+
+
+def leveling_main(args: Sequence[str] | None = None) -> int:
+    """``leveling_example``: the example consumer of the margins."""
+    return _spin(LevelingConsumer, args if args is not None else sys.argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,437 @@
+"""``vertex-suspension replay BAG [BAG ...] --out DIR``: the live node's code path, offline.
+
+The bags' messages (rosbag2, MCAP or SQLite3; several bags merged in log-time order) go through
+the same callbacks as the node's subscriptions (:class:`~.messages.MessageAdapter`) into the same
+:class:`~.estimation.vehicle_estimator.VehicleEstimator`, built from the same parameters
+(``--params``, default ``config/estimator.yaml`` defaults). DIR receives:
+
+* ``output/``: a rosbag2 bag (MCAP, zstd chunks) with the output topics
+  (``/vertex/suspension/*``, ``/diagnostics``) and the input and truth topics copied, so one file
+  shows raw against filtered in Foxglove Studio or PlotJuggler;
+* ``outputs.csv``: one row per output stamp, ``<name>``, ``<name>:sigma`` and ``<name>:valid``
+  columns;
+* ``swingarm_angle.png``, ``phi.png``, ``see_force.png``, ``margins.png``;
+* ``summary.json``: messages read, used and rejected by reason, resets, the real-time factor
+  and, when the bags carry ground truth (``/vertex/truth/*``), the RMSE of each estimate.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from array import array
+import math
+import sys
+import time
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from . import messages as M
+from ..estimation.vehicle_estimator import TOPICS, Frame
+from ..model.params import CORNER_NAMES, ConfigError
+
+UNITS = {"theta": "rad", "theta_dot": "rad/s", "phi": "rad", "phi_dot": "rad/s", "tau": "N m",
+         "actuator_offset": "m", "see_force": "N", "go_force": "N", "actuator_force": "N", "wheel_load": "N"}
+
+
+@dataclass
+class Series:
+    """Frames of one output topic as arrays (rows: stamps).
+
+    The rows are stored flat in ``array.array`` columns (stamps, then values, sigmas and
+    validity row after row): compact, and nothing the garbage collector has to visit, so a
+    long replay's rows do not slow every full collection down."""
+
+    names: list[str] = field(default_factory=list)
+    stamps: array = field(default_factory=lambda: array("q"))
+    values: array = field(default_factory=lambda: array("d"))
+    sigmas: array = field(default_factory=lambda: array("d"))
+    valid: array = field(default_factory=lambda: array("b"))
+
+    def add(self, stamp: int, names: Sequence[str], values, sigmas, valid) -> None:
+        if not self.names:
+            self.names = list(names)
+        if names != self.names and list(names) != self.names:
+            return          # a layout change (cannot happen with fixed corners): skipped
+        n = len(self.names)
+        if len(values) != n or len(sigmas) != n or len(valid) != n:
+            raise ValueError(f"a frame of {len(values)}/{len(sigmas)}/{len(valid)} entries for {n} names")
+        # convert the whole row first: a bad entry raises before any column grows
+        st = int(stamp)
+        v, s = array("d", values), array("d", sigmas)
+        ok = array("b", valid if type(valid) is list and all(type(b) is bool for b in valid) else map(bool, valid))
+        self.stamps.append(st)
+        self.values.extend(v)
+        self.sigmas.extend(s)
+        self.valid.extend(ok)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        n = len(self.names)
+        k = len(self.stamps)
+        if not k:
+            e = np.zeros((0, n))
+            return np.zeros(0, np.int64), e, e.copy(), e.astype(bool)
+        return (np.array(self.stamps, np.int64), np.array(self.values, float).reshape(k, n),
+                np.array(self.sigmas, float).reshape(k, n), np.array(self.valid, bool).reshape(k, n))
+
+    def column(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        st, v, s, ok = self.arrays()
+        if name not in self.names:
+            e = np.zeros(0)
+            return st[:0], e, e, e.astype(bool)
+        j = self.names.index(name)
+        return st, v[:, j], s[:, j], ok[:, j]
+
+
+@dataclass
+class ReplayResult:
+    outputs: dict[str, Series]
+    truth: dict[str, Series]
+    raw_theta: dict[str, tuple[array, array]]       #: per corner: stamps [ns], raw encoder angles
+    load_cell: dict[str, tuple[array, array]]       #: per corner: stamps [ns], load-cell forces
+    summary: dict[str, Any]
+    frames: list[Frame]
+
+
+def frame_sink(result_outputs: dict[str, Series], keep: list[Frame] | None):
+    def sink(frames: Sequence[Frame]) -> None:
+        for f in frames:
+            result_outputs[f.topic].add(f.stamp_ns, f.names, f.values, f.sigmas, f.valid)
+            if keep is not None:
+                keep.append(f)
+    return sink
+
+
+def _classify(counts: Counter) -> dict[str, dict[str, int]]:
+    out: dict[str, dict[str, int]] = {"used": {}, "rejected": {}, "resets": {}, "other": {}}
+    for k, v in sorted(counts.items()):
+        if ":rejected:" in k:
+            out["rejected"][k] = int(v)
+        elif k.endswith(":used") or k.endswith(":received"):
+            out["used"][k] = int(v)
+        elif k.startswith("reset:"):
+            out["resets"][k[len("reset:"):]] = int(v)
+        else:
+            out["other"][k] = int(v)
+    return out
+
+
+def rmse_table(outputs: dict[str, Series], truth: dict[str, Series]) -> dict[str, Any] | None:
+    """RMSE of each estimate against the truth at the same stamps (valid estimates only)."""
+    if not any(s.stamps for s in truth.values()):
+        return None
+    table: dict[str, Any] = {}
+    for topic, tser in truth.items():
+        if not tser.stamps or not outputs[topic].stamps:
+            continue
+        st_e, ve, se, oke = outputs[topic].arrays()
+        st_t, vt, _, _ = tser.arrays()
+        idx_e = {int(s): i for i, s in enumerate(st_e)}
+        pairs = [(idx_e[int(s)], j) for j, s in enumerate(st_t) if int(s) in idx_e]
+        if not pairs:
+            continue
+        ie = np.array([p[0] for p in pairs])
+        it = np.array([p[1] for p in pairs])
+        for k, name in enumerate(tser.names):
+            if name not in outputs[topic].names:
+                continue
+            je = outputs[topic].names.index(name)
+            ok = oke[ie, je] & np.isfinite(ve[ie, je]) & np.isfinite(vt[it, k])
+            n = int(ok.sum())
+            q = name.split("/", 1)[1]
+            if n == 0:
+                table[name] = {"rmse": None, "n": 0, "unit": UNITS.get(q, "")}
+                continue
+            err = ve[ie[ok], je] - vt[it[ok], k]
+            sig = se[ie[ok], je]
+            table[name] = {"rmse": float(np.sqrt(np.mean(err**2))), "n": n, "unit": UNITS.get(q, ""),
+                           "bias": float(np.mean(err)),
+                           "within_2_sigma": float(np.mean(np.abs(err) <= 2.0 * sig))}
+    return table
+
+
+def run_replay(paths: Sequence[str | Path], params: dict[str, Any] | None = None,
+               writer: Any = None, progress: bool = True, keep_frames: bool = False) -> ReplayResult:
+    """Feed the bags through the node's callbacks; optionally write the output bag."""
+    from . import bags
+    from . import node_params
+
+    values = params if params is not None else node_params.defaults()
+    estimator = node_params.make_estimator(values)
+    adapter = M.MessageAdapter(estimator)
+    types = bags.rosbags_types()
+    inputs = M.input_topics(CORNER_NAMES)
+    outputs = {k: Series() for k in TOPICS}
+    truth = {k: Series() for k in M.TRUTH_TOPICS}
+    truth_topic = {v: k for k, v in M.TRUTH_TOPICS.items()}
+    raw_theta: dict[str, tuple[array, array]] = defaultdict(lambda: (array("q"), array("d")))
+    load_cell: dict[str, tuple[array, array]] = defaultdict(lambda: (array("q"), array("d")))
+    kept: list[Frame] | None = [] if keep_frames else None
+    sink = frame_sink(outputs, kept)
+    reports: list[bags.BagReport] = []
+    by_topic: Counter[str] = Counter()
+    diag_period_ns = int(float(values["diagnostics_period"]) * 1e9)
+    next_diag: int | None = None
+    first_stamp = last_stamp = None
+    total = bags.count_messages(paths)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=total, unit="msg", desc="replay", mininterval=0.5, file=sys.stderr,
+                   disable=None if total is None or total > 20000 else True)
+    t_wall = time.perf_counter()
+    for bm in bags.read_messages(paths, reports=reports):
+        by_topic[bm.topic] += 1
+        if bar is not None:
+            bar.update(1)
+        if bm.topic in inputs or bm.topic in truth_topic:
+            if writer is not None:
+                writer.write_raw(bm.topic, bm.msgtype, bm.log_ns, bm.raw)
+        else:
+            continue
+        try:
+            msg = bm.decoded          # the fast reader for the input types, else rosbags
+        except Exception as exc:  # noqa: BLE001 - an undecodable record is counted, not fatal
+            estimator.counts[f"{bm.topic}:rejected:cannot deserialise ({type(exc).__name__})"] += 1
+            continue
+        if bm.topic in truth_topic:
+            try:
+                st, names, vals, sig, ok = M.joint_state_fields(msg)
+                truth[truth_topic[bm.topic]].add(st, names, vals, sig, ok)
+            except Exception as exc:  # noqa: BLE001 - a malformed truth record is counted, not fatal
+                estimator.counts[f"{bm.topic}:rejected:malformed truth ({type(exc).__name__})"] += 1
+            continue
+        if bm.topic == M.SWINGARM_TOPIC:
+            try:
+                st = M.stamp_ns(msg.header)
+                pos = msg.position
+                if type(pos) is np.ndarray and pos.dtype == np.float64 and pos.ndim == 1:
+                    pos = pos.tolist()           # the same floats (float(v) of each)
+                for n, v in zip(msg.name, pos):
+                    col = raw_theta[str(n)]
+                    col[0].append(st)
+                    col[1].append(float(v))
+            except Exception:  # noqa: BLE001 - the adapter counts it
+                pass
+        elif bm.topic.startswith(M.LOAD_CELL_PREFIX):
+            try:
+                c = bm.topic[len(M.LOAD_CELL_PREFIX):]
+                load_cell[c][0].append(M.stamp_ns(msg.header))
+                load_cell[c][1].append(float(msg.wrench.force.x))
+            except Exception:  # noqa: BLE001
+                pass
+        frames = adapter.dispatch(bm.topic, msg)
+        if not frames:
+            continue
+        sink(frames)
+        stamp = frames[0].stamp_ns
+        first_stamp = stamp if first_stamp is None else first_stamp
+        last_stamp = stamp
+        if writer is not None:
+            for f in frames:
+                writer.write(M.OUTPUT_TOPICS[f.topic], M.JOINT_STATE, bm.log_ns, M.joint_state(types, f))
+        if next_diag is None or stamp >= next_diag or stamp < next_diag - 2 * diag_period_ns:
+            next_diag = stamp + diag_period_ns
+            if writer is not None:
+                writer.write(M.DIAGNOSTICS_TOPIC, M.DIAGNOSTIC_ARRAY, bm.log_ns,
+                             M.diagnostic_array(types, stamp, estimator.health(stamp)))
+    wall = time.perf_counter() - t_wall
+    if bar is not None:
+        bar.close()
+    duration = (last_stamp - first_stamp) * 1e-9 if first_stamp is not None else 0.0
+    health = estimator.health(last_stamp) if last_stamp is not None else {}
+    summary = {
+        "synthetic": any(bags.is_synthetic(r.custom_data) for r in reports),
+        "bags": [r.as_dict() for r in reports],
+        "complete": all(r.complete for r in reports),
+        "messages": {"read": int(sum(by_topic.values())), "by_topic": dict(sorted(by_topic.items()))},
+        "counts": _classify(estimator.counts),
+        "corners": {c: {k: v for k, v in h.items()} for c, h in health.items() if c != "vehicle"},
+        "output_frames": {k: len(s.stamps) for k, s in outputs.items()},
+        "data_duration_s": duration,
+        "wall_s": wall,
+        "real_time_factor": duration / wall if wall > 0 else None,
+        "rmse": rmse_table(outputs, truth),
+    }
+    return ReplayResult(outputs, truth, dict(raw_theta), dict(load_cell), summary, kept or [])
+
+
+# -- files --------------------------------------------------------------------------------------
+def write_csv(path: Path, outputs: dict[str, Series]) -> int:
+    blocks, header = [], ["stamp_ns", "t_s"]
+    stamps = None
+    for topic in TOPICS:
+        st, v, s, ok = outputs[topic].arrays()
+        if stamps is None:
+            stamps = st
+        if len(st) != len(stamps) or not np.array_equal(st, stamps):
+            continue
+        for j, n in enumerate(outputs[topic].names):
+            header += [n, f"{n}:sigma", f"{n}:valid"]
+        blocks.append(np.column_stack([np.column_stack([v[:, j], s[:, j], ok[:, j]]) for j in range(v.shape[1])])
+                      if v.shape[1] else np.zeros((len(st), 0)))
+    stamps = stamps if stamps is not None else np.zeros(0, np.int64)
+    data = np.column_stack(blocks) if blocks else np.zeros((len(stamps), 0))
+    t = (stamps - stamps[0]) * 1e-9 if len(stamps) else np.zeros(0)
+    with path.open("w") as fh:
+        fh.write(",".join(header) + "\n")
+        body = np.column_stack([t, data]) if len(stamps) else np.zeros((0, 1 + data.shape[1]))
+        for st, row in zip(stamps, body):
+            fh.write(f"{int(st)}," + ",".join("nan" if not math.isfinite(x) else f"{x:.10g}" for x in row) + "\n")
+    return len(stamps)
+
+
+def write_plots(outdir: Path, res: ReplayResult) -> list[str]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    est, forces, margins, vehicle = (res.outputs["estimates"], res.outputs["forces"], res.outputs["margins"],
+                                     res.outputs["vehicle"])
+    if not est.stamps:
+        return []
+    t0 = est.stamps[0]
+    sec = lambda st: (np.asarray(st, np.int64) - t0) * 1e-9  # noqa: E731
+    corners = [c for c in CORNER_NAMES if f"{c}/theta" in est.names]
+    synth = " (SYNTHETIC data)" if res.summary.get("synthetic") else ""
+    files = []
+
+    def masked(v, ok):
+        v = np.array(v, float)
+        v[~np.asarray(ok, bool)] = np.nan
+        return v
+
+    def truth_col(topic, name):
+        s = res.truth.get(topic)
+        if s is None or name not in s.names:
+            return None
+        st, v, _, _ = s.column(name)
+        return sec(st), v
+
+    def quantity_plot(fname, series, topic, q, scale, unit, title, band=True, extra=None):
+        fig, axes = plt.subplots(len(corners), 1, figsize=(11, 2.4 * len(corners)), sharex=True, squeeze=False)
+        for ax, c in zip(axes[:, 0], corners):
+            st, v, s, ok = series.column(f"{c}/{q}")
+            t = sec(st)
+            if extra:
+                extra(ax, c)
+            vm = masked(v, ok) * scale
+            ax.plot(t, vm, lw=1.0, color="C0", label="estimate (valid)")
+            if band:
+                ax.fill_between(t, vm - 2 * s * scale, vm + 2 * s * scale, color="C0", alpha=0.25, lw=0,
+                                label="±2σ")
+            tc = truth_col(topic, f"{c}/{q}")
+            if tc is not None:
+                ax.plot(tc[0], tc[1] * scale, "--", lw=0.9, color="k", label="truth")
+            ax.set_ylabel(f"{c} [{unit}]")
+            ax.grid(alpha=0.3)
+        axes[0, 0].legend(loc="upper right", fontsize=8, ncol=4)
+        axes[-1, 0].set_xlabel("time [s]")
+        fig.suptitle(title + synth)
+        fig.tight_layout()
+        fig.savefig(outdir / fname, dpi=90)
+        plt.close(fig)
+        files.append(fname)
+
+    def raw_theta(ax, c):
+        st, v = res.raw_theta.get(c, ([], []))
+        if st:
+            ax.plot(sec(st), np.degrees(v), ".", ms=1.5, color="0.55", label="encoder (raw, with glitches)")
+
+    quantity_plot("swingarm_angle.png", est, "estimates", "theta", np.degrees(1.0), "deg",
+                  "Swingarm angle θ: raw encoder and filtered", band=True, extra=raw_theta)
+    quantity_plot("phi.png", est, "estimates", "phi", np.degrees(1.0), "deg", "Transfer-lever angle φ")
+
+    def load_cell(ax, c):
+        st, v = res.load_cell.get(c, ([], []))
+        if st:
+            ax.plot(sec(st), np.asarray(v), ".", ms=1.5, color="C3", alpha=0.5, label="load cell")
+
+    quantity_plot("see_force.png", forces, "forces", "see_force", 1.0, "N",
+                  "SEE / load-cell force (tension +) with its ±2σ band", extra=load_cell)
+
+    names = ("sag_margin", "actuator_margin", "tension_margin", "travel_margin_low", "travel_margin_high")
+    units = ("N m", "N", "N", "deg", "deg")
+    scales = (1.0, 1.0, 1.0, np.degrees(1.0), np.degrees(1.0))
+    fig, axes = plt.subplots(len(names) + 1, 1, figsize=(11, 2.2 * (len(names) + 1)), sharex=True)
+    for ax, q, unit, sc in zip(axes, names, units, scales):
+        for k, c in enumerate(corners):
+            st, v, s, ok = margins.column(f"{c}/{q}")
+            ax.plot(sec(st), masked(v, ok) * sc, lw=1.0, color=f"C{k}", label=c)
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylabel(f"{q}\n[{unit}]", fontsize=8)
+        ax.grid(alpha=0.3)
+    st, v, s, ok = vehicle.column("vehicle/tipover_margin")
+    axes[-1].plot(sec(st), np.degrees(masked(v, ok)), lw=1.0, color="k", label="tip-over")
+    axes[-1].set_ylabel("tip-over margin\n[deg]", fontsize=8)
+    axes[-1].grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=4)
+    axes[-1].set_xlabel("time [s]  (gaps: margin invalid)")
+    fig.suptitle("Margins for the leveling controller (valid samples only)" + synth)
+    fig.tight_layout()
+    fig.savefig(outdir / "margins.png", dpi=90)
+    plt.close(fig)
+    files.append("margins.png")
+    return files
+
+
+def cmd_replay(paths: Sequence[str], out: str, params: str | None = None, progress: bool = True,
+               plots: bool = True, csv: bool = True) -> int:
+    from . import bags
+    from . import node_params
+
+    outdir = Path(out)
+    for p in paths:
+        if not bags.bag_dir(p).exists():
+            raise ConfigError(f"{p}: no such bag")
+    values = node_params.load_yaml(params) if params else node_params.defaults()
+    outdir.mkdir(parents=True, exist_ok=True)
+    out_bag = outdir / "output"
+    if out_bag.exists():
+        raise ConfigError(f"{out_bag} exists already; choose an empty --out directory")
+    src_custom = {}
+    for p in paths:
+        try:
+            src_custom.update(bags.custom_data(p))
+        except bags.BagError:
+            pass
+    custom = {"description": "vertex_suspension replay output: the estimator's topics, with the input and "
+                             "truth topics copied", "generator": "vertex_suspension.ros.replay",
+              "source_bags": ",".join(Path(p).name for p in paths)}
+    if bags.is_synthetic(src_custom):
+        custom["synthetic"] = "true"
+        custom["description"] = "SYNTHETIC input data. " + custom["description"]
+    with bags.BagWriter(out_bag, custom) as w:
+        res = run_replay(paths, values, writer=w, progress=progress)
+    res.summary["outputs"] = {"bag": "output", "bag_bytes": bags.bag_size(out_bag)}
+    if csv:
+        rows = write_csv(outdir / "outputs.csv", res.outputs)
+        res.summary["outputs"]["csv"] = "outputs.csv"
+        res.summary["outputs"]["csv_rows"] = rows
+    if plots:
+        res.summary["outputs"]["plots"] = write_plots(outdir, res)
+    (outdir / "summary.json").write_text(json.dumps(res.summary, indent=2, allow_nan=False,
+                                                    default=lambda o: None) + "\n")
+    s = res.summary
+    print(f"replayed {s['messages']['read']} messages ({s['data_duration_s']:.1f} s of data) at "
+          f"{s['real_time_factor']:.1f}x real time -> {outdir}/summary.json, {outdir}/*.png, {outdir}/output")
+    bad = [b for b in s["bags"] if not b["complete"]]
+    for b in bad:
+        print(f"vertex-suspension replay: WARNING: {b['error']}", file=sys.stderr)
+    return 1 if bad else 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    sp = sub.add_parser("replay", help="run the live node's estimator over rosbag2 bags (MCAP/SQLite3)")
+    sp.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 bag directories (merged in log-time order)")
+    sp.add_argument("--out", required=True, help="output directory")
+    sp.add_argument("--params", help="parameter file in ros__parameters form (default: the node's defaults, "
+                                     "as in config/estimator.yaml)")
+    sp.add_argument("--no-progress", action="store_true")
+    sp.add_argument("--no-plots", action="store_true")
+    sp.add_argument("--no-csv", action="store_true")
+    sp.set_defaults(handler=lambda a: cmd_replay(a.bags, a.out, a.params, not a.no_progress, not a.no_plots,
+                                                 not a.no_csv))

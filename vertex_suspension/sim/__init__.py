@@ -1,0 +1,1 @@
+"""sim layer of vertex_suspension (see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""tools layer of vertex_suspension (see docs/architecture.md)."""
