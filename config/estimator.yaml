@@ -19,6 +19,14 @@
     diagnostics_period: 1.0
     # a stamp this far behind the last one resets the estimator (looping bag, sim time); smaller steps back are rejected as out of order [s] (0.01 .. 3600.0)
     time_jump: 0.5
+    # a stamp this far ahead of the newest input is rejected; confirm_forward messages in a row on the new time base reset the estimator [s] (0.05 .. 3600.0)
+    max_forward_jump: 2.0
+    # messages in a row that confirm a forward time jump [-] (1 .. 100)
+    confirm_forward: 3
+    # encoder angles beyond the swingarm travel by more than this are rejected; outputs beyond it are invalid [rad] (0.0 .. 0.5)
+    travel_margin: 0.05235987755982989
+    # actuator lengths beyond the stroke by more than this are rejected [m] (0.0 .. 0.1)
+    stroke_margin: 0.0127
     # IMU silence after which the attitude (tip-over margin, load shares) is not used [s] (0.01 .. 60.0)
     imu_timeout: 0.5
     # attitude one-sigma used for the tip-over margin [rad] (0.0 .. 0.5)

@@ -45,6 +45,9 @@ class CornerPipeline:
         self._queue: list[tuple[float, int, float]] = []      # (t, seq, force)
         self._seq = 0
         self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
+        #: time of the newest sample each stream had accepted (past the checks and the glitch
+        #: filter): staleness follows these, never a sample that was rejected
+        self.accepted_t: dict[str, float | None] = {"encoder": None, "actuator": None, "load_cell": None}
 
     def set_model(self, model: CornerModel) -> None:
         """Swap the corner model (e.g. a new load share) keeping the filter state."""
@@ -74,6 +77,7 @@ class CornerPipeline:
     def push_actuator(self, t: float, d: float, v: float | None = None) -> None:
         if self._check("actuator", t, d, v):
             self.estimator.add_actuator(t, d, v)
+            self.accepted_t["actuator"] = t
             self.counts["actuator:used"] += 1
 
     def push_load_cell(self, t: float, force: float) -> None:
@@ -105,6 +109,7 @@ class CornerPipeline:
             self.counts["load_cell:rejected:older than the filter"] += 1
             return
         used = self.estimator.add_load_cell(t, f)
+        self.accepted_t["load_cell"] = t
         self.counts["load_cell:used" if used else "load_cell:rejected:gate or not ready"] += 1
 
     def _process(self, released, estimates: bool = True) -> list[CornerEstimate]:
@@ -119,6 +124,7 @@ class CornerPipeline:
                 self.counts["encoder:rejected:older than the filter"] += 1
                 continue
             used = self.estimator.add_encoder(r.t, r.x, r.v)
+            self.accepted_t["encoder"] = r.t
             self.counts["encoder:used" if used else "encoder:rejected:gate or not ready"] += 1
             if not estimates:
                 continue

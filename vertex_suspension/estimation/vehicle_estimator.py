@@ -27,6 +27,7 @@ import numpy as np
 from ..model.dynamics import CornerModel
 from ..interfaces import CORNER_NAMES, FORCE_QUANTITIES, STATE_QUANTITIES, TOPICS
 from ..model.params import VertexConfig
+from . import admission as A
 from .corner import OUTPUTS
 from .margins import MARGINS, MarginSettings, corner_margins
 from .pipeline import CornerPipeline, PipelineSettings
@@ -80,6 +81,8 @@ class VehicleSettings:
     imu_sigma: float = np.radians(0.3)   #: attitude uncertainty used for the tip-over margin
     imu_timeout: float = 0.5             #: s
     load_share_update: float = 0.02      #: rebuild a corner model when its share moves this much
+    #: stamp admission and plausibility (:mod:`.admission`); its ``time_jump`` is this one's
+    admission: A.AdmissionSettings = field(default_factory=A.AdmissionSettings)
 
 
 class VehicleEstimator:
@@ -89,6 +92,8 @@ class VehicleEstimator:
         self.settings = settings or VehicleSettings()
         self.corner_names = [c for c in (corners or CORNER_NAMES) if c in config.corners]
         self.counts: Counter[str] = Counter()
+        #: one outcome per input message (:class:`.admission.Ledger`)
+        self.ledger = A.Ledger()
         self.resets: list[str] = []
         self._known = frozenset(self.corner_names)
         self._build()
@@ -99,8 +104,10 @@ class VehicleEstimator:
         self.pipelines = {c: CornerPipeline(CornerModel(self.config.corner(c)), s.pipeline)
                           for c in self.corner_names}
         self._epoch: int | None = None
-        self._last_stamp: dict[str, int] = {}
-        self._last_data = {c: {"encoder": None, "actuator": None} for c in self.corner_names}
+        adm = s.admission if s.admission.time_jump == s.time_jump else \
+            A.AdmissionSettings(**{**vars(s.admission), "time_jump": s.time_jump})
+        self._stamps = A.StampAdmission(adm)
+        self._plaus = {c: A.Plausibility(self.config.corner(c), adm) for c in self.corner_names}
         self._attitude: tuple[float, float] | None = None
         self._attitude_stamp: int | None = None
         self._layout()
@@ -122,6 +129,12 @@ class VehicleEstimator:
         self.vehicle_geometry = VehicleGeometry({c: self.config.corner(c) for c in cs})
         self._vehicle_names = ["vehicle/tipover_margin"] + [f"vehicle/load_share/{c}" for c in cs]
         self._theta_mid = {c: float(np.mean(self.config.corner(c).rover.swingarm_range)) for c in cs}
+        # each buffer entry's corner and quantity: the physical range an output must lie in to
+        # be valid (:class:`.admission.Plausibility`)
+        layout = ([(j, q) for j in range(nc) for q in STATE_QUANTITIES]
+                  + [(j, q) for j in range(nc) for q in FORCE_QUANTITIES]
+                  + [(j, q) for j in range(nc) for q in MARGINS] + [(j, "regime") for j in range(nc)])
+        self._lo, self._hi, self._corner_of = A.bounds_table(self._plaus, cs, layout)
 
     def reset(self, reason: str = "requested") -> None:
         self.counts[f"reset:{reason}"] += 1
@@ -133,22 +146,36 @@ class VehicleEstimator:
             self._epoch = int(stamp_ns)
         return (int(stamp_ns) - self._epoch) * 1e-9
 
-    def _admit(self, stream: str, stamp_ns: int) -> bool:
-        """Order check per stream; a large backwards jump resets the estimator."""
-        last = self._last_stamp.get(stream)
-        if last is not None and stamp_ns <= last:
-            if (last - stamp_ns) * 1e-9 > self.settings.time_jump:
-                self.reset("time jumped backwards")
-                self._last_stamp[stream] = stamp_ns
-                return True
-            self.counts[f"{stream}:rejected:stamp out of order"] += 1
-            return False
-        self._last_stamp[stream] = stamp_ns
-        return True
+    def _admit(self, stream: str, stamp_ns: int) -> str:
+        """Stamp admission (:class:`.admission.StampAdmission`): '' when the message goes on
+        (a time jump resets the estimator first), else the rejection reason (counted)."""
+        outcome, reason = self._stamps.admit(stream, stamp_ns)
+        if outcome == A.ADMITTED:
+            return ""
+        if outcome == A.RESET:
+            self.reset(reason)
+            self._stamps.record(stream, stamp_ns)
+            self._jumped = True
+            return ""
+        self.counts[f"{stream}:rejected:{outcome}"] += 1
+        return outcome
+
+    def _decide(self, stream: str, rejected: str = "") -> None:
+        """The message's one outcome in the ledger."""
+        if rejected:
+            self.ledger.decide(stream, f"rejected: {rejected}")
+        elif getattr(self, "_jumped", False):
+            self._jumped = False
+            self.ledger.decide(stream, A.RESET)
+        else:
+            self.ledger.decide(stream, A.ADMITTED)
 
     def _corner_arrays(self, stream: str, names: Sequence[str], *arrays: Sequence[float] | None
                        ) -> list[tuple[str, tuple[float | None, ...]]] | None:
         n = len(names)
+        if n > self.settings.admission.max_entries:
+            self.counts[f"{stream}:rejected:too many entries"] += 1
+            return None
         for a in arrays[:1]:
             if a is None or len(a) != n:
                 self.counts[f"{stream}:rejected:mismatched array lengths"] += 1
@@ -184,65 +211,95 @@ class VehicleEstimator:
         return out
 
     # -- inputs ---------------------------------------------------------------------------------
+    # Each input method ends in exactly one ledger outcome for its message (_decide); rows of an
+    # admitted message that fail a check are counted by reason (counts) and left out.
     def actuator(self, stamp_ns: int, names: Sequence[str], positions: Sequence[float],
                  velocities: Sequence[float] | None = None, efforts: Sequence[float] | None = None) -> None:
-        if not self._admit("actuator", stamp_ns):
-            return
-        rows = self._corner_arrays("actuator", names, positions, velocities, efforts)
+        self.ledger.receive("actuator")
+        why = self._admit("actuator", stamp_ns)
+        rows = None if why else self._corner_arrays("actuator", names, positions, velocities, efforts)
         if rows is None:
+            self._decide("actuator", why or "malformed arrays")
             return
         t = self._t(stamp_ns)
         for c, (d, v, _) in rows:
+            bad = self._plaus[c].actuator(d)
+            if bad:
+                self.counts[f"actuator:rejected:{bad}"] += 1
+                continue
             self.pipelines[c].push_actuator(t, d, v)
-            self._last_data[c]["actuator"] = stamp_ns
             self.counts["actuator:used"] += 1
+        self._decide("actuator")
 
     def load_cell(self, corner: str, stamp_ns: int, force: float) -> None:
+        self.ledger.receive("load_cell")
         if corner not in self.pipelines:
             self.counts["load_cell:rejected:unknown name"] += 1
+            self._decide("load_cell", "unknown name")
             return
-        if not self._admit(f"load_cell/{corner}", stamp_ns):
-            return
-        if not np.isfinite(force):
+        why = self._admit(f"load_cell/{corner}", stamp_ns)
+        if not why and not np.isfinite(force):
             self.counts["load_cell:rejected:non-finite"] += 1
+            why = "non-finite"
+        if not why:
+            why = self._plaus[corner].load_cell(float(force))
+            if why:
+                self.counts[f"load_cell:rejected:{why}"] += 1
+        if why:
+            self._decide("load_cell", why)
             return
         self.pipelines[corner].push_load_cell(self._t(stamp_ns), float(force))
         self.counts["load_cell:received"] += 1
+        self._decide("load_cell")
 
     def imu(self, stamp_ns: int, qx: float, qy: float, qz: float, qw: float) -> None:
-        if not self._admit("imu", stamp_ns):
+        self.ledger.receive("imu")
+        why = self._admit("imu", stamp_ns)
+        if why:
+            self._decide("imu", why)
             return
         try:
             self._attitude = self.vehicle_geometry.roll_pitch(qx, qy, qz, qw)
         except ValueError:
             self.counts["imu:rejected:invalid quaternion"] += 1
+            self._decide("imu", "invalid quaternion")
             return
         self._attitude_stamp = stamp_ns
         self.counts["imu:used"] += 1
         self._update_load_shares()
+        self._decide("imu")
 
     def swingarm(self, stamp_ns: int, names: Sequence[str], positions: Sequence[float],
                  velocities: Sequence[float] | None = None) -> list[Frame]:
         """An encoder message: filter each corner, return the frames stamped ``stamp_ns``."""
-        if not self._admit("swingarm", stamp_ns):
-            return []
-        rows = self._corner_arrays("swingarm", names, positions, velocities)
+        self.ledger.receive("swingarm")
+        why = self._admit("swingarm", stamp_ns)
+        rows = None if why else self._corner_arrays("swingarm", names, positions, velocities)
         if rows is None:
+            self._decide("swingarm", why or "malformed arrays")
             return []
         t = self._t(stamp_ns)
         for c, (theta, v) in rows:
+            bad = self._plaus[c].encoder(theta, v)
+            if bad:
+                self.counts[f"swingarm:rejected:{bad}"] += 1
+                continue
             self.pipelines[c].push_encoder(t, theta, v, estimates=False)
-            self._last_data[c]["encoder"] = stamp_ns
             self.counts["swingarm:used"] += 1
+        self._decide("swingarm")
         return self.frames(stamp_ns)
 
     # -- outputs ----------------------------------------------------------------------------------
     def _stale(self, c: str, stamp_ns: int) -> str:
+        """Why corner c's data are stale at stamp_ns ('' if they are not): the age of the newest
+        *accepted* sample of each stream (a rejected sample keeps nothing fresh)."""
+        acc = self.pipelines[c].accepted_t
+        t = self._t(stamp_ns)
         for stream in ("encoder", "actuator"):
-            last = self._last_data[c][stream]
+            last = acc[stream]
             if last is None:
-                return f"no {stream} data yet"
-            age = (stamp_ns - last) * 1e-9
+                return f"no accepted {stream} data yet"
+            age = t - last
             if age > self.settings.stale_timeout:
                 return f"{stream} data stale for {age:.2f} s"
         return ""
@@ -269,14 +326,23 @@ class VehicleEstimator:
         for j, c in enumerate(self.corner_names):
             est = self.pipelines[c].estimator
             ok = not self._stale(c, stamp_ns)
-            # one prediction to t serves the nowcast and the margins
-            if not (est.initialised and est.t is not None and t >= est.t):
+            # one prediction to t serves the nowcast and the margins; never beyond the filter's
+            # prediction horizon (bounded work per message, whatever the stamp)
+            if not (est.initialised and A.nowcast_span_ok(t, est.t, est.settings.max_predict)):
                 continue
             got = est.nowcast_into(t, ok, j, nc, V, SG, VALID, ms.strap_tension_rating, mset)
             if got is None:
                 got = _corner_reference(est, t, ok, j, nc, V, SG, VALID, ms)
             if got and ok:
                 has.append((c, j))
+        # an output outside its physical range (or not finite) is never valid: such a corner has
+        # all its outputs invalid (:class:`.admission.Plausibility`)
+        bad = VALID & ~((V >= self._lo) & (V <= self._hi))
+        if bad.any():
+            for j in np.unique(self._corner_of[bad]).tolist():
+                VALID[self._corner_of == j] = False
+                self.counts[f"{self.corner_names[j]}:outputs invalid:implausible"] += 1
+            has = [(c, j) for c, j in has if VALID[_N_EST * j]]
         vals, sigs, valid = V.tolist(), SG.tolist(), VALID.tolist()
         thetas = {c: vals[_N_EST * j] for c, j in has}
         out = []
@@ -294,7 +360,7 @@ class VehicleEstimator:
         if att_ok and len(thetas) >= 3:
             r0 = self.config.corner(self.corner_names[0]).rover
             value = self.vehicle_geometry.tipover_margin(thetas, *self._attitude, r0.g, r0.total_mass)  # type: ignore[misc]
-            ok = True
+            ok = math.isfinite(value)
         att_ok = bool(att_ok)
         frame.names.extend(self._vehicle_names)
         frame.values.append(value)
@@ -335,5 +401,6 @@ class VehicleEstimator:
             level = "ERROR" if stale else ("OK" if pipe.estimator.initialised else "WARN")
             msg = stale or ("estimating" if pipe.estimator.initialised else "waiting for data")
             out[c] = {"level": level, "message": msg, **counts}
-        out["vehicle"] = {"level": "OK", "message": "", **{k: str(v) for k, v in self.counts.items()}}
+        out["vehicle"] = {"level": "OK", "message": "", **{k: str(v) for k, v in self.counts.items()},
+                          **self.ledger.flat()}
         return out

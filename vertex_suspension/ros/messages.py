@@ -50,15 +50,28 @@ class MessageAdapter:
         return self.estimator.counts
 
     def _guard(self, stream: str, fn: Callable[[], Any], default: Any) -> Any:
+        # the message's one outcome in the estimator's ledger: the estimator records it; a
+        # message that fails before or inside the estimator gets the failure as its outcome
+        led = self.estimator.ledger
+        received, decided = led.received[stream], led.decided(stream)
+        why = ""
         try:
             return fn()
         except StampError:
-            self.counts[f"{stream}:rejected:invalid stamp"] += 1
+            why = "invalid stamp"
         except (TypeError, AttributeError, OverflowError) as exc:
-            self.counts[f"{stream}:rejected:malformed message ({type(exc).__name__})"] += 1
+            why = f"malformed message ({type(exc).__name__})"
         except Exception as exc:  # noqa: BLE001 - the node must not die of one message
-            self.counts[f"{stream}:rejected:internal error ({type(exc).__name__})"] += 1
-            self.estimator.reset(f"internal error ({type(exc).__name__})")
+            why = f"internal error ({type(exc).__name__})"
+            self.estimator.reset(why)
+            led = self.estimator.ledger
+        finally:
+            if why:
+                self.counts[f"{stream}:rejected:{why}"] += 1
+                if led.received[stream] == received:
+                    led.receive(stream)
+                if led.decided(stream) == decided:
+                    led.decide(stream, f"rejected: {why}")
         return default
 
     def swingarm(self, msg: Any) -> list[Frame]:

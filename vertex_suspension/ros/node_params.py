@@ -49,6 +49,13 @@ PARAMETERS: tuple[Param, ...] = (
     Param("diagnostics_period", 1.0, "s", "period of /diagnostics", 0.05, 60.0),
     Param("time_jump", 0.5, "s", "a stamp this far behind the last one resets the estimator (looping bag, "
           "sim time); smaller steps back are rejected as out of order", 0.01, 3600.0),
+    Param("max_forward_jump", 2.0, "s", "a stamp this far ahead of the newest input is rejected; "
+          "confirm_forward messages in a row on the new time base reset the estimator", 0.05, 3600.0),
+    Param("confirm_forward", 3, "-", "messages in a row that confirm a forward time jump", 1, 100),
+    Param("travel_margin", float(np.radians(3.0)), "rad", "encoder angles beyond the swingarm travel by more "
+          "than this are rejected; outputs beyond it are invalid", 0.0, 0.5),
+    Param("stroke_margin", float(0.5 * u.IN), "m", "actuator lengths beyond the stroke by more than this "
+          "are rejected", 0.0, 0.1),
     Param("imu_timeout", 0.5, "s", "IMU silence after which the attitude (tip-over margin, load shares) is "
           "not used", 0.01, 60.0),
     Param("imu_sigma", float(np.radians(0.3)), "rad", "attitude one-sigma used for the tip-over margin",
@@ -146,6 +153,7 @@ def build(values: Mapping[str, Any]):
     from ..estimation.pipeline import PipelineSettings
     from ..estimation.vehicle_estimator import VehicleSettings
     from ..estimation.corner import EstimatorSettings
+    from ..estimation.admission import AdmissionSettings
 
     v = {**defaults(), **values}
     cfg: VertexConfig = load_config(v["config_path"] or None)
@@ -156,7 +164,10 @@ def build(values: Mapping[str, Any]):
     margins = replace(MarginSettings(), strap_tension_rating=float(v["strap_tension_rating"]),
                       max_theta_sigma=float(v["max_theta_sigma"]), max_force_sigma=float(v["max_force_sigma"]),
                       max_moment_sigma=float(v["max_moment_sigma"]))
-    settings = replace(VehicleSettings(), pipeline=pipe, margins=margins, stale_timeout=float(v["stale_timeout"]),
+    adm = replace(AdmissionSettings(), time_jump=float(v["time_jump"]), max_forward_jump=float(v["max_forward_jump"]),
+                  confirm_forward=int(v["confirm_forward"]), travel_margin=float(v["travel_margin"]),
+                  stroke_margin=float(v["stroke_margin"]))
+    settings = replace(VehicleSettings(), admission=adm, pipeline=pipe, margins=margins, stale_timeout=float(v["stale_timeout"]),
                        time_jump=float(v["time_jump"]), imu_sigma=float(v["imu_sigma"]),
                        imu_timeout=float(v["imu_timeout"]), load_share_update=float(v["load_share_update"]))
     return cfg, settings, list(v["corners"])
