@@ -237,6 +237,8 @@ class BagReport:
     messages_read: int = 0
     error: str | None = None
     recovered_by_scan: bool = False
+    crc_errors: int = 0                    #: MCAP chunks whose CRC did not match (skipped)
+    damaged_chunks: int = 0                #: MCAP chunks that could not be decompressed (skipped)
     custom_data: dict[str, str] = field(default_factory=dict)
     topics: dict[str, str] = field(default_factory=dict)
 
@@ -248,7 +250,8 @@ class BagReport:
     def as_dict(self) -> dict[str, Any]:
         return {"path": self.path, "storage": self.storage, "messages_expected": self.messages_expected,
                 "messages_read": self.messages_read, "complete": self.complete, "error": self.error,
-                "recovered_by_scan": self.recovered_by_scan, "synthetic": is_synthetic(self.custom_data)}
+                "recovered_by_scan": self.recovered_by_scan, "crc_errors": self.crc_errors,
+                "damaged_chunks": self.damaged_chunks, "synthetic": is_synthetic(self.custom_data)}
 
 
 def bag_dir(path: str | Path) -> Path:
@@ -260,19 +263,43 @@ def bag_dir(path: str | Path) -> Path:
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
-    """``rosbag2_bagfile_information`` of a bag's metadata.yaml ({} if it has none)."""
+    """``rosbag2_bagfile_information`` of a bag's metadata.yaml ({} if it has none).
+
+    Raises :class:`BagError` (one line, naming the file) for a file that is not text, not YAML,
+    not a mapping, or whose counts are not whole numbers; the storage files can still be read
+    without it."""
     meta = bag_dir(path) / "metadata.yaml"
     if not meta.is_file():
         return {}
     try:
-        info = yaml.safe_load(meta.read_text()) or {}
+        text = meta.read_bytes().decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BagError(f"{meta}: metadata.yaml is not readable text ({type(exc).__name__})") from exc
+    try:
+        raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise BagError(f"{meta}: metadata.yaml is not valid YAML: {exc}") from exc
-    return info.get("rosbag2_bagfile_information", {}) or {}
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise BagError(f"{meta}: metadata.yaml is not valid YAML ({first})") from exc
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise BagError(f"{meta}: metadata.yaml is a {type(raw).__name__}, not a mapping")
+    info = raw.get("rosbag2_bagfile_information", {}) or {}
+    if not isinstance(info, dict):
+        raise BagError(f"{meta}: rosbag2_bagfile_information is a {type(info).__name__}, not a mapping")
+    count = info.get("message_count")
+    if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count < 0):
+        raise BagError(f"{meta}: message_count is {count!r}, not a whole number")
+    for key, kind in (("custom_data", dict), ("relative_file_paths", list), ("topics_with_message_count", list)):
+        if info.get(key) is not None and not isinstance(info[key], kind):
+            raise BagError(f"{meta}: {key} is a {type(info[key]).__name__}, not a {kind.__name__}")
+    if any(not isinstance(f, str) for f in info.get("relative_file_paths") or []):
+        raise BagError(f"{meta}: relative_file_paths holds something other than file names")
+    return info
 
 
 def custom_data(path: str | Path) -> dict[str, str]:
-    return dict(read_metadata(path).get("custom_data") or {})
+    return {str(k): str(v) for k, v in (read_metadata(path).get("custom_data") or {}).items()}
 
 
 def is_synthetic(custom: Mapping[str, str]) -> bool:
@@ -288,81 +315,199 @@ def _storage_files(d: Path, info: Mapping[str, Any]) -> list[Path]:
 
 def _scan_mcap(files: Sequence[Path], report: BagReport, topics: set[str] | None, index: int
                ) -> Iterator[BagMessage]:
-    """Read an MCAP file record by record (no summary needed); stop at the first bad record."""
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
+    """Read an MCAP file record by record (no summary needed), chunk by chunk: a chunk whose
+    CRC does not match, or that does not decompress, is skipped and counted
+    (``report.crc_errors``, ``report.damaged_chunks``); the scan stops at the first damaged
+    record outside a chunk (a truncated file) and keeps what was read before."""
+    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
-    msgs: list[BagMessage] = []
+    msgs: list[tuple[int, int, bytes]] = []
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+
+    def take(rec: Any) -> None:
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec.name
+        elif isinstance(rec, Channel):
+            channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+        elif isinstance(rec, Message):
+            msgs.append((int(rec.channel_id), int(rec.log_time), bytes(rec.data)))
+
     for f in files:
-        schemas: dict[int, str] = {}
-        channels: dict[int, tuple[str, str]] = {}
         try:
             with f.open("rb") as fh:
-                for rec in StreamReader(fh, skip_magic=False).records:
-                    if isinstance(rec, Schema):
-                        schemas[rec.id] = rec.name
-                    elif isinstance(rec, Channel):
-                        channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
-                    elif isinstance(rec, Message):
-                        topic, msgtype = channels.get(rec.channel_id, ("", ""))
-                        if topics is None or topic in topics:
-                            msgs.append(BagMessage(topic, msgtype, int(rec.log_time), bytes(rec.data), index))
+                for rec in StreamReader(fh, skip_magic=False, emit_chunks=True).records:
+                    if isinstance(rec, Chunk):
+                        try:
+                            inner = breakup_chunk(rec, validate_crc=True)
+                        except CRCValidationError:
+                            report.crc_errors += 1
+                            continue
+                        except Exception:  # noqa: BLE001 - a chunk that does not decompress
+                            report.damaged_chunks += 1
+                            continue
+                        for r in inner:
+                            take(r)
+                    else:
+                        take(rec)
         except Exception as exc:  # noqa: BLE001 - truncated or damaged: keep what was read
             report.error = (f"{f}: damaged or truncated MCAP ({type(exc).__name__}: {exc}); "
                             f"kept the {len(msgs)} messages read before the damage")
-        for _, (topic, msgtype) in channels.items():
-            report.topics[topic] = msgtype
-    msgs.sort(key=lambda m: m.log_ns)
-    yield from msgs
+    for _, (topic, msgtype) in channels.items():
+        report.topics[topic] = msgtype
+    out = []
+    for cid, log_ns, raw in msgs:
+        topic, msgtype = channels.get(cid, ("", ""))
+        if topic and (topics is None or topic in topics):
+            out.append(BagMessage(topic, msgtype, log_ns, raw, index))
+    out.sort(key=lambda m: m.log_ns)
+    yield from out
+
+
+# -- SQLite3 pages, read without SQLite ------------------------------------------------------------
+def _varint(b: bytes, p: int) -> tuple[int, int]:
+    v = 0
+    for i in range(8):
+        c = b[p + i]
+        v = (v << 7) | (c & 0x7F)
+        if c < 0x80:
+            return v, p + i + 1
+    return (v << 8) | b[p + 8], p + 9
+
+
+def _record(payload: bytes) -> list[Any]:
+    """The column values of one SQLite record (ints, floats, bytes, str, None)."""
+    hlen, p = _varint(payload, 0)
+    types = []
+    while p < hlen:
+        t, p = _varint(payload, p)
+        types.append(t)
+    q, out = hlen, []
+    sizes = {1: 1, 2: 2, 3: 3, 4: 4, 5: 6, 6: 8}
+    for t in types:
+        if t == 0:
+            out.append(None)
+        elif t in sizes:
+            n = sizes[t]
+            out.append(int.from_bytes(payload[q:q + n], "big", signed=True))
+            q += n
+        elif t == 7:
+            out.append(struct.unpack(">d", payload[q:q + 8])[0])
+            q += 8
+        elif t in (8, 9):
+            out.append(t - 8)
+        elif t >= 12:
+            n = (t - 12) // 2
+            v = payload[q:q + n]
+            if len(v) != n:
+                raise ValueError("record cut short")
+            out.append(bytes(v) if t % 2 == 0 else bytes(v).decode("utf-8", "replace"))
+            q += n
+        else:
+            raise ValueError(f"reserved serial type {t}")
+    return out
+
+
+def sqlite_leaf_rows(data: bytes) -> Iterator[tuple[int, list[Any]]]:
+    """(rowid, columns) of every table-leaf cell in the whole pages of an SQLite file.
+
+    SQLite finds rows through the B-tree's interior pages, and in a rosbag2 file those are
+    written last: a file cut short loses them, and with them every row. The leaf pages before
+    the cut still hold the rows themselves; this reads them page by page (overflow chains
+    followed while their pages are there; a cell that cannot be read whole is skipped)."""
+    if len(data) < 100 or data[:16] != b"SQLite format 3\x00":
+        return
+    page = struct.unpack(">H", data[16:18])[0]
+    page = 65536 if page == 1 else page
+    usable = page - data[20]
+    n_pages = len(data) // page
+    x_max = usable - 35
+    m_min = ((usable - 12) * 32 // 255) - 23
+    for pg in range(n_pages):
+        off = pg * page
+        hdr = off + (100 if pg == 0 else 0)
+        if data[hdr] != 0x0D:                 # table b-tree leaf
+            continue
+        ncells = struct.unpack(">H", data[hdr + 3:hdr + 5])[0]
+        for i in range(ncells):
+            try:
+                cp = struct.unpack(">H", data[hdr + 8 + 2 * i:hdr + 10 + 2 * i])[0]
+                p = off + cp
+                plen, p = _varint(data, p)
+                rowid, p = _varint(data, p)
+                if plen <= x_max:
+                    payload = data[p:p + plen]
+                else:
+                    k = m_min + ((plen - m_min) % (usable - 4))
+                    local = k if k <= x_max else m_min
+                    parts = [data[p:p + local]]
+                    nxt = struct.unpack(">I", data[p + local:p + local + 4])[0]
+                    got = local
+                    while got < plen:
+                        if nxt == 0 or nxt > n_pages:
+                            raise ValueError("overflow page missing")
+                        o = (nxt - 1) * page
+                        take = min(usable - 4, plen - got)
+                        parts.append(data[o + 4:o + 4 + take])
+                        got += take
+                        nxt = struct.unpack(">I", data[o:o + 4])[0]
+                    payload = b"".join(parts)
+                if len(payload) != plen:
+                    continue
+                yield rowid, _record(payload)
+            except (ValueError, IndexError, struct.error):
+                continue
 
 
 def _scan_sqlite(files: Sequence[Path], report: BagReport, topics: set[str] | None, index: int
                  ) -> Iterator[BagMessage]:
-    """Read a damaged or truncated SQLite3 bag row by row, up to the first unreadable page.
-
-    SQLite refuses a file shorter than its header says; a copy padded with empty pages to that
-    length opens, and its rows read up to the first page that was cut off.
-    """
-    import sqlite3
-    import struct
-    import tempfile
-
+    """Read a damaged or truncated SQLite3 bag from its leaf pages (:func:`sqlite_leaf_rows`):
+    the ``topics`` rows (id, name starting with '/', type, ...) and the ``messages`` rows
+    (id, topic_id, timestamp, data) of every page before the damage."""
     msgs: list[BagMessage] = []
     for f in files:
-        data = f.read_bytes()
-        if len(data) >= 32 and data[:16] == b"SQLite format 3\x00":
-            page = struct.unpack(">H", data[16:18])[0]
-            page = 65536 if page == 1 else page
-            pages = struct.unpack(">I", data[28:32])[0]
-            data = data + b"\0" * max(0, page * pages - len(data))
-        with tempfile.TemporaryDirectory() as tmp:
-            copy = Path(tmp) / f.name
-            copy.write_bytes(data)
-            con = sqlite3.connect(f"file:{copy}?mode=ro", uri=True)
-            n0 = len(msgs)
-            try:
-                names = {i: (n, t) for i, n, t in con.execute("SELECT id, name, type FROM topics")}
-                for i, (n, t) in names.items():
-                    report.topics[n] = t
-                for tid, ts, raw in con.execute("SELECT topic_id, timestamp, data FROM messages"):
-                    topic, msgtype = names.get(tid, ("", ""))
-                    if topics is None or topic in topics:
-                        msgs.append(BagMessage(topic, msgtype, int(ts), bytes(raw), index))
-            except Exception as exc:  # noqa: BLE001
-                report.error = (f"{f}: damaged or truncated SQLite3 storage ({type(exc).__name__}: {exc}); "
-                                f"kept the {len(msgs) - n0} messages read before the damage")
-            finally:
-                con.close()
+        try:
+            data = f.read_bytes()
+        except OSError as exc:
+            report.error = f"{f}: cannot read ({type(exc).__name__}: {exc})"
+            continue
+        names: dict[int, tuple[str, str]] = {}
+        rows: dict[int, tuple[int, int, bytes]] = {}
+        for rowid, cols in sqlite_leaf_rows(data):
+            if (len(cols) >= 4 and cols[0] is None and isinstance(cols[1], str) and cols[1].startswith("/")
+                    and isinstance(cols[2], str) and "/" in cols[2]):
+                names[rowid] = (cols[1], cols[2])
+            elif (len(cols) == 4 and cols[0] is None and isinstance(cols[1], int) and isinstance(cols[2], int)
+                  and isinstance(cols[3], bytes)):
+                rows[rowid] = (cols[1], cols[2], cols[3])
+        for n, t in names.values():
+            report.topics[n] = t
+        n0 = len(msgs)
+        for _, (tid, ts, raw) in sorted(rows.items()):
+            topic, msgtype = names.get(tid, ("", ""))
+            if topic and (topics is None or topic in topics):
+                msgs.append(BagMessage(topic, msgtype, int(ts), raw, index))
+        report.error = (f"{f}: damaged or truncated SQLite3 storage; recovered the {len(msgs) - n0} "
+                        f"messages of the pages before the damage")
     msgs.sort(key=lambda m: m.log_ns)
     yield from msgs
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text[:200]}" if text else type(exc).__name__
 
 
 def iter_bag(path: str | Path, topics: Iterable[str] | None = None, report: BagReport | None = None,
              index: int = 0) -> Iterator[BagMessage]:
     """Messages of one bag in log-time order (raw CDR, deserialise with ``.msg``).
 
-    Problems are put in ``report.error`` and end the iteration; nothing raises once the bag
-    has been found.
+    Problems are put in ``report.error`` (one line) and end the iteration; nothing raises once
+    the bag has been found. A metadata.yaml that cannot be used is reported and the storage
+    files are read without it. Storage that rosbags cannot open, or that fails part way, is
+    read by scanning (:func:`_scan_mcap`, :func:`_scan_sqlite`) for what lies after the point
+    already read, so what could be read is kept.
     """
     from rosbags.highlevel import AnyReader
 
@@ -371,32 +516,54 @@ def iter_bag(path: str | Path, topics: Iterable[str] | None = None, report: BagR
     if not d.exists():
         raise BagError(f"{path}: no such bag")
     wanted = set(topics) if topics is not None else None
+    errors: list[str] = []
     try:
         info = read_metadata(d)
     except BagError as exc:
-        info, report.error = {}, str(exc)
-    report.storage = str(info.get("storage_identifier", ""))
+        info = {}
+        errors.append(str(exc))
+    report.storage = str(info.get("storage_identifier", "") or "")
     report.messages_expected = info.get("message_count")
-    report.custom_data = dict(info.get("custom_data") or {})
+    report.custom_data = {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
     files = _storage_files(d, info) if d.is_dir() else [d]
+    if d.is_dir() and not any(f.is_file() for f in files):
+        files = sorted(d.glob("*.mcap")) + sorted(d.glob("*.db3"))
+    mcaps = [f for f in files if f.suffix == ".mcap" and f.is_file()]
+    dbs = [f for f in files if f.suffix == ".db3" and f.is_file()]
+
+    def scan(after_ns: int | None, seen: set[tuple[str, bytes]]) -> Iterator[BagMessage]:
+        report.recovered_by_scan = True
+        report.storage = report.storage or ("mcap" if mcaps else "sqlite3")
+        report.error = None
+        gen = _scan_mcap(mcaps, report, wanted, index) if mcaps else _scan_sqlite(dbs, report, wanted, index)
+        for m in gen:
+            if after_ns is not None and (m.log_ns < after_ns or (m.log_ns == after_ns and (m.topic, m.raw) in seen)):
+                continue
+            report.messages_read += 1
+            yield m
+        if report.crc_errors or report.damaged_chunks:
+            errors.append(f"{d}: {report.crc_errors} chunk(s) failed their CRC and {report.damaged_chunks} did "
+                          f"not decompress: skipped")
+        if report.error:
+            errors.append(report.error)
+
+    reader = None
     try:
+        if info == {} and errors:
+            raise BagError("metadata.yaml unusable")
         reader = AnyReader([d])
         reader.open()
     except Exception as exc:  # noqa: BLE001
-        mcaps = [f for f in files if f.suffix == ".mcap" and f.is_file()]
-        dbs = [f for f in files if f.suffix == ".db3" and f.is_file()]
         if mcaps or dbs:
-            report.recovered_by_scan = True
-            report.storage = report.storage or ("mcap" if mcaps else "sqlite3")
-            first_error = f"{d}: cannot open with its index ({type(exc).__name__}: {exc})"
-            scan = _scan_mcap(mcaps, report, wanted, index) if mcaps else _scan_sqlite(dbs, report, wanted, index)
-            for m in scan:
-                report.messages_read += 1
-                yield m
-            report.error = first_error + ("; " + report.error if report.error else "")
-            return
-        report.error = f"{d}: cannot open bag ({type(exc).__name__}: {exc})"
+            errors.append(f"{d}: cannot open with its index ({_one_line(exc)}); read by scanning the storage")
+            yield from scan(None, set())
+        else:
+            errors.append(f"{d}: cannot open bag ({_one_line(exc)})")
+        report.error = "; ".join(errors)
         return
+    last_ns: int | None = None
+    at_last: set[tuple[str, bytes]] = set()
+    failed = None
     try:
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         for c in reader.connections:
@@ -404,19 +571,27 @@ def iter_bag(path: str | Path, topics: Iterable[str] | None = None, report: BagR
         if conns:
             for conn, ts, raw in reader.messages(connections=conns):
                 report.messages_read += 1
-                yield BagMessage(conn.topic, conn.msgtype, int(ts), bytes(raw), index)
-    except Exception as exc:  # noqa: BLE001 - damaged storage: keep what was read
-        report.error = (f"{d}: damaged or truncated bag ({type(exc).__name__}: {exc}); "
-                        f"kept the {report.messages_read} messages read before the damage")
+                m = BagMessage(conn.topic, conn.msgtype, int(ts), bytes(raw), index)
+                if m.log_ns != last_ns:
+                    last_ns, at_last = m.log_ns, set()
+                at_last.add((m.topic, m.raw))
+                yield m
+    except Exception as exc:  # noqa: BLE001 - damaged storage: keep what was read, scan the rest
+        failed = exc
     finally:
         try:
             reader.close()
         except Exception:  # noqa: BLE001
             pass
-    if report.error is None and wanted is None and report.messages_expected is not None \
+    if failed is not None:
+        n = report.messages_read
+        errors.append(f"{d}: damaged or truncated bag ({_one_line(failed)}) after {n} messages")
+        if mcaps or dbs:
+            yield from scan(last_ns, at_last)
+    if not errors and wanted is None and report.messages_expected is not None \
             and report.messages_read != report.messages_expected:
-        report.error = (f"{d}: read {report.messages_read} messages, metadata.yaml says "
-                        f"{report.messages_expected}")
+        errors.append(f"{d}: read {report.messages_read} messages, metadata.yaml says {report.messages_expected}")
+    report.error = "; ".join(errors) if errors else None
 
 
 def read_messages(paths: Sequence[str | Path], topics: Iterable[str] | None = None,
@@ -447,17 +622,42 @@ def count_messages(paths: Sequence[str | Path], topics: Iterable[str] | None = N
             return None
         if not info:
             return None
-        if wanted is None:
-            total += int(info.get("message_count", 0))
-        else:
-            total += sum(int(t.get("message_count", 0)) for t in info.get("topics_with_message_count", [])
-                         if t.get("topic_metadata", {}).get("name") in wanted)
+        try:
+            if wanted is None:
+                total += int(info.get("message_count", 0))
+            else:
+                total += sum(int(t.get("message_count", 0)) for t in info.get("topics_with_message_count", [])
+                             if t.get("topic_metadata", {}).get("name") in wanted)
+        except (TypeError, ValueError, AttributeError):
+            return None
     return total
 
 
 # -- writing ------------------------------------------------------------------------------------
+def _crc_mcap_writer():
+    """rosbags' MCAP storage writer with each chunk's CRC filled in (rosbags writes 0, "no
+    CRC", so damage inside a chunk could not be detected): the CRC-32 of the uncompressed chunk
+    data, at its place in the chunk record (opcode, length, start, end, size, then the CRC)."""
+    import zlib
+
+    from rosbags.rosbag2.storage_mcap import McapWriter
+
+    class CrcMcapWriter(McapWriter):
+        def close_chunk(self) -> None:
+            crc = zlib.crc32(self.chunk.bio.getvalue())
+            start = self.bio.tell()
+            super().close_chunk()
+            end = self.bio.tell()
+            self.bio.seek(start + 1 + 8 + 24)
+            self.bio.write(struct.pack("<I", crc))
+            self.bio.seek(end)
+
+    return CrcMcapWriter
+
+
 class BagWriter:
-    """A rosbag2 bag (MCAP storage, zstd chunks by default; SQLite3 for tests of both readers).
+    """A rosbag2 bag (MCAP storage, zstd chunks with their CRCs by default; SQLite3 for tests of
+    both readers).
 
     ``write(topic, msgtype, log_ns, msg)`` serialises a rosbags message; ``write_raw`` stores
     CDR bytes as they are (copying input topics into an output bag).
@@ -470,6 +670,8 @@ class BagWriter:
         self.path = Path(path)
         plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
         self._w = Writer(self.path, version=9, storage_plugin=plugin)
+        if storage == "mcap":
+            self._w.STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _crc_mcap_writer()}
         if compress and storage == "mcap":
             self._w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         for k, v in (custom or {}).items():

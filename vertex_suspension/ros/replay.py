@@ -182,11 +182,17 @@ def run_replay(paths: Sequence[str | Path], params: dict[str, Any] | None = None
         from tqdm import tqdm
         bar = tqdm(total=total, unit="msg", desc="replay", mininterval=0.5, file=sys.stderr,
                    disable=None if total is None or total > 20000 else True)
+    wrong_type: dict[str, str] = {}
     t_wall = time.perf_counter()
     for bm in bags.read_messages(paths, reports=reports):
         by_topic[bm.topic] += 1
         if bar is not None:
             bar.update(1)
+        if bm.topic in inputs and bm.msgtype != inputs[bm.topic]:
+            # an input topic of another type: never decoded as the input it is not
+            estimator.counts[f"{bm.topic}:rejected:wrong type {bm.msgtype} (expected {inputs[bm.topic]})"] += 1
+            wrong_type[bm.topic] = bm.msgtype
+            continue
         if bm.topic in inputs or bm.topic in truth_topic:
             if writer is not None:
                 writer.write_raw(bm.topic, bm.msgtype, bm.log_ns, bm.raw)
@@ -255,8 +261,35 @@ def run_replay(paths: Sequence[str | Path], params: dict[str, Any] | None = None
         "wall_s": wall,
         "real_time_factor": duration / wall if wall > 0 else None,
         "rmse": rmse_table(outputs, truth),
+        # every input message: received by the estimator and admitted, rejected (reason) or a
+        # reset; "unaccounted" is always empty (a message without an outcome would be a bug)
+        "inputs": estimator.ledger.as_dict(),
+        "unaccounted": estimator.ledger.unaccounted(),
+        "crc_errors": int(sum(r.crc_errors for r in reports)),
+        "damaged_chunks": int(sum(r.damaged_chunks for r in reports)),
     }
+    summary["no_usable_input"] = _no_usable_input(summary, by_topic, inputs, wrong_type)
     return ReplayResult(outputs, truth, dict(raw_theta), dict(load_cell), summary, kept or [])
+
+
+def _no_usable_input(summary: dict[str, Any], by_topic: Counter, inputs: dict[str, str],
+                     wrong_type: dict[str, str]) -> str:
+    """'' when the bags gave the estimator something to estimate from, else why not (one line)."""
+    admitted = summary["inputs"].get("swingarm", {}).get("admitted", 0) + \
+        summary["inputs"].get("swingarm", {}).get("reset", 0)
+    if admitted and any(summary["output_frames"].values()):
+        return ""
+    if M.SWINGARM_TOPIC in wrong_type:
+        return (f"no usable input: {M.SWINGARM_TOPIC} has type {wrong_type[M.SWINGARM_TOPIC]}, "
+                f"expected {inputs[M.SWINGARM_TOPIC]}")
+    present = sorted(t for t in by_topic if t in inputs)
+    if M.SWINGARM_TOPIC not in by_topic:
+        topics = ", ".join(sorted(by_topic)[:6]) or "none"
+        return (f"no usable input: no {M.SWINGARM_TOPIC} messages (input topics found: "
+                f"{', '.join(present) or 'none'}; topics in the bag: {topics})")
+    rejected = summary["inputs"].get("swingarm", {}).get("rejected", {})
+    why = ", ".join(f"{k} x{v}" for k, v in list(rejected.items())[:3]) or "no estimate produced"
+    return f"no usable input: every {M.SWINGARM_TOPIC} message was rejected ({why})"
 
 
 # -- files --------------------------------------------------------------------------------------
@@ -378,8 +411,15 @@ def write_plots(outdir: Path, res: ReplayResult) -> list[str]:
     return files
 
 
+#: exit codes of ``vertex-suspension replay`` (2, a configuration error, is the command line's)
+EXIT_OK, EXIT_DAMAGED, EXIT_NO_INPUT, EXIT_FAILED = 0, 1, 3, 4
+
+
 def cmd_replay(paths: Sequence[str], out: str, params: str | None = None, progress: bool = True,
                plots: bool = True, csv: bool = True) -> int:
+    """Replay, write DIR; returns 0, 1 (a bag was damaged: what could be read was replayed and
+    written), 3 (no usable input, with the reason) or 4 (the output could not be written).
+    Every problem is one line on stderr, never a traceback."""
     from . import bags
     from . import node_params
 
@@ -388,16 +428,27 @@ def cmd_replay(paths: Sequence[str], out: str, params: str | None = None, progre
         if not bags.bag_dir(p).exists():
             raise ConfigError(f"{p}: no such bag")
     values = node_params.load_yaml(params) if params else node_params.defaults()
-    outdir.mkdir(parents=True, exist_ok=True)
     out_bag = outdir / "output"
     if out_bag.exists():
         raise ConfigError(f"{out_bag} exists already; choose an empty --out directory")
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+        return _replay_to(paths, outdir, out_bag, values, progress, plots, csv)
+    except (OSError, bags.BagError) as exc:
+        print(f"vertex-suspension replay: error: {bags._one_line(exc)}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+def _replay_to(paths: Sequence[str], outdir: Path, out_bag: Path, values: dict[str, Any], progress: bool,
+               plots: bool, csv: bool) -> int:
+    from . import bags
+
     src_custom = {}
     for p in paths:
         try:
             src_custom.update(bags.custom_data(p))
         except bags.BagError:
-            pass
+            pass                  # reported by the reader, which reads the storage without it
     custom = {"description": "vertex_suspension replay output: the estimator's topics, with the input and "
                              "truth topics copied", "generator": "vertex_suspension.ros.replay",
               "source_bags": ",".join(Path(p).name for p in paths)}
@@ -416,12 +467,17 @@ def cmd_replay(paths: Sequence[str], out: str, params: str | None = None, progre
     (outdir / "summary.json").write_text(json.dumps(res.summary, indent=2, allow_nan=False,
                                                     default=lambda o: None) + "\n")
     s = res.summary
+    rtf = s["real_time_factor"]
     print(f"replayed {s['messages']['read']} messages ({s['data_duration_s']:.1f} s of data) at "
-          f"{s['real_time_factor']:.1f}x real time -> {outdir}/summary.json, {outdir}/*.png, {outdir}/output")
+          f"{rtf if rtf is None else round(rtf, 1)}x real time -> {outdir}/summary.json, {outdir}/*.png, "
+          f"{outdir}/output")
     bad = [b for b in s["bags"] if not b["complete"]]
     for b in bad:
-        print(f"vertex-suspension replay: WARNING: {b['error']}", file=sys.stderr)
-    return 1 if bad else 0
+        print(f"vertex-suspension replay: WARNING: {b['error'] or 'incomplete'}", file=sys.stderr)
+    if s["no_usable_input"]:
+        print(f"vertex-suspension replay: error: {s['no_usable_input']}", file=sys.stderr)
+        return EXIT_NO_INPUT
+    return EXIT_DAMAGED if bad else EXIT_OK
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
