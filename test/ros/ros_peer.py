@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -232,6 +233,73 @@ def live(args) -> int:
     return 0
 
 
+def burst(args) -> int:
+    """Four corners at ``--rate`` Hz for ``--seconds`` (actuator and swingarm, sensor-data QoS),
+    then a few messages at 10 Hz (so a loss at the end of the burst shows as a sequence gap),
+    then the node's last /diagnostics: written with the counts sent."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    from vertex_suspension.model.kinematics import Geometry
+    from vertex_suspension.model.params import CORNER_NAMES, load_config
+
+    cfg = load_config()
+    names = list(CORNER_NAMES)
+    theta = 0.26
+    d = [float(Geometry.from_params(cfg.corner(c)).actuator_length(theta, 0.0)[0]) for c in names]
+    rclpy.init()
+    node = Node("test_burst_publisher")
+    sensor = rclpy.qos.qos_profile_sensor_data
+    p_sw = node.create_publisher(JointState, M.SWINGARM_TOPIC, sensor)
+    p_act = node.create_publisher(JointState, M.ACTUATOR_TOPIC, sensor)
+    diags: list = []
+    node.create_subscription(DiagnosticArray, M.DIAGNOSTICS_TOPIC,
+                             lambda m: diags.append({s.name: {kv.key: kv.value for kv in s.values}
+                                                     for s in m.status}), RELIABLE)
+    wait_for_subscribers(node, [p_sw, p_act], timeout=90.0)
+    t_end = time.monotonic() + 1.0
+    while time.monotonic() < t_end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    sent = 0
+    st = time.time_ns()
+    period = 1.0 / args.rate
+    n = int(args.seconds * args.rate)
+    t_next = time.monotonic()
+
+    def one(stamp: int) -> None:
+        a = JointState()
+        a.header.stamp.sec, a.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        a.name = names
+        a.position = d
+        p_act.publish(a)
+        s = JointState()
+        s.header.stamp = a.header.stamp
+        s.name = names
+        s.position = [theta + 1e-4 * math.sin(stamp * 1e-9)] * len(names)
+        p_sw.publish(s)
+
+    for k in range(n):
+        now = time.monotonic()
+        if t_next > now:
+            time.sleep(t_next - now)
+        t_next += period
+        one(st + int(k * period * 1e9))
+        sent += 1
+    for k in range(5):
+        time.sleep(0.1)
+        one(st + int((n + k) * period * 1e9) + (k + 1) * 100_000_000)
+        sent += 1
+    t_end = time.monotonic() + args.settle
+    while time.monotonic() < t_end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    vehicle = [x["vertex_suspension: vehicle"] for x in diags if "vertex_suspension: vehicle" in x]
+    Path(args.out).write_text(json.dumps({"sent": {"swingarm": sent, "actuator": sent},
+                                          "vehicle": vehicle[-1] if vehicle else {}}))
+    node.destroy_node()
+    rclpy.shutdown()
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -252,6 +320,12 @@ def main() -> int:
     c.add_argument("out")
     c.add_argument("--seconds", type=float, default=10.0)
     c.set_defaults(fn=live)
+    e = sub.add_parser("burst")
+    e.add_argument("out")
+    e.add_argument("--seconds", type=float, default=3.0)
+    e.add_argument("--rate", type=float, default=1000.0)
+    e.add_argument("--settle", type=float, default=3.0, help="s to wait for the last diagnostics")
+    e.set_defaults(fn=burst)
     args = ap.parse_args()
     return args.fn(args)
 

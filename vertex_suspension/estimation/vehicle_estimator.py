@@ -146,6 +146,11 @@ class VehicleEstimator:
             self._epoch = int(stamp_ns)
         return (int(stamp_ns) - self._epoch) * 1e-9
 
+    @property
+    def data_clock(self) -> int | None:
+        """The newest admitted input stamp [ns] (None before the first one, and after a reset)."""
+        return self._stamps.clock
+
     def _admit(self, stream: str, stamp_ns: int) -> str:
         """Stamp admission (:class:`.admission.StampAdmission`): '' when the message goes on
         (a time jump resets the estimator first), else the rejection reason (counted)."""
@@ -294,10 +299,11 @@ class VehicleEstimator:
         """Why corner c's data are stale at stamp_ns ('' if they are not): the age of the newest
         *accepted* sample of each stream (a rejected sample keeps nothing fresh)."""
         acc = self.pipelines[c].accepted_t
-        t = self._t(stamp_ns)
+        # (never sets the time origin: health() may be asked at any stamp, before any data)
+        t = None if self._epoch is None else (int(stamp_ns) - self._epoch) * 1e-9
         for stream in ("encoder", "actuator"):
             last = acc[stream]
-            if last is None:
+            if last is None or t is None:
                 return f"no accepted {stream} data yet"
             age = t - last
             if age > self.settings.stale_timeout:

@@ -23,7 +23,9 @@ Console scripts: ``suspension_node`` / ``vertex-suspension-node`` and ``leveling
 from __future__ import annotations
 
 import math
+import signal
 import sys
+import threading
 import time
 from collections import deque
 from typing import Any, Sequence
@@ -33,6 +35,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from builtin_interfaces.msg import Time
@@ -101,26 +104,22 @@ class SuspensionNode(Node):
             self.get_logger().error(f"parameters refused at start ({reason}); using the defaults")
             values = P.defaults()
         self._values = values
-        warm_up(values)
         self.estimator = P.make_estimator(values)
         self.adapter = M.MessageAdapter(self.estimator)
+        #: compiling the filter kernels (first start after installing, or an empty cache): the
+        #: warm-up runs in a thread, /diagnostics and the reset service answer meanwhile, and the
+        #: input subscriptions open when it is done (so no input waits behind the compiler)
+        self.compiling = True
+        self._warm_error = ""
+        self._warm_started = time.monotonic()
+        self._warm = threading.Thread(target=self._warm_up, args=(values,), daemon=True)
+        self._seq: dict[str, int] = {}            # input topic -> last publication sequence number
         self.add_on_set_parameters_callback(self._on_set_parameters)
         depth = int(values["qos_depth"])
         self._pubs = {k: self.create_publisher(JointState, topic, reliable(depth))
                       for k, topic in M.OUTPUT_TOPICS.items()}
         self._diag_pub = self.create_publisher(DiagnosticArray, M.DIAGNOSTICS_TOPIC, reliable(depth))
-        # the sensor-data QoS (best effort, volatile, keep last), with the configured depth
-        sensor = QoSProfile(history=qos_profile_sensor_data.history, depth=depth,
-                            reliability=qos_profile_sensor_data.reliability,
-                            durability=qos_profile_sensor_data.durability)
-        # created in this order so that, when several are ready at once, the swingarm message
-        # (which produces the outputs) is handled after the other inputs of the same instant
-        self.create_subscription(JointState, M.ACTUATOR_TOPIC, self.adapter.actuator, sensor)
-        for c in P.CORNER_NAMES:
-            self.create_subscription(WrenchStamped, M.load_cell_topic(c),
-                                     lambda msg, c=c: self.adapter.load_cell(c, msg), sensor)
-        self.create_subscription(Imu, M.IMU_TOPIC, self.adapter.imu, sensor)
-        self.create_subscription(JointState, M.SWINGARM_TOPIC, self._on_swingarm, sensor)
+        self._depth = depth
         self.create_service(Trigger, M.RESET_SERVICE, self._on_reset)
         self.latencies: deque[float] = deque(maxlen=1000)   # ms, stamp to publication
         self._last_stamp: int | None = None       # newest input stamp seen [ns]
@@ -129,8 +128,70 @@ class SuspensionNode(Node):
         self._stale_reported = False
         self._timers: list[Any] = []
         self._make_timers()
-        self.get_logger().info(f"estimating corners {', '.join(values['corners'])}; outputs under "
-                               f"{M.OUTPUT_NAMESPACE}, health on {M.DIAGNOSTICS_TOPIC}")
+        self._warm_timer = self.create_timer(0.02, self._warm_done)
+        self._warm.start()
+        self._publish_diagnostics()
+
+    # -- start: compiled kernels, then the inputs ------------------------------------------------
+    def _warm_up(self, values: dict[str, Any]) -> None:
+        try:
+            warm_up(values)
+        except Exception as exc:  # noqa: BLE001 - the node runs uncompiled-warm rather than not at all
+            self._warm_error = f"{type(exc).__name__}: {exc}"
+
+    def _warm_done(self) -> None:
+        if self._warm.is_alive():
+            return
+        self.destroy_timer(self._warm_timer)
+        self.compiling = False
+        if self._warm_error:
+            self.get_logger().error(f"warm-up of the compiled kernels failed ({self._warm_error})")
+        self._open_inputs()
+        self.get_logger().info(f"estimating corners {', '.join(self._values['corners'])}; outputs under "
+                               f"{M.OUTPUT_NAMESPACE}, health on {M.DIAGNOSTICS_TOPIC} (kernels ready after "
+                               f"{time.monotonic() - self._warm_started:.1f} s)")
+        self._publish_diagnostics()
+
+    def _open_inputs(self) -> None:
+        # the sensor-data QoS (best effort, volatile, keep last), with the configured depth
+        depth = self._depth
+        sensor = QoSProfile(history=qos_profile_sensor_data.history, depth=depth,
+                            reliability=qos_profile_sensor_data.reliability,
+                            durability=qos_profile_sensor_data.durability)
+        # created in this order so that, when several are ready at once, the swingarm message
+        # (which produces the outputs) is handled after the other inputs of the same instant.
+        # Each callback takes the message info: a gap in the publisher's sequence numbers is a
+        # message lost before the node (a full queue in a burst, the transport), counted dropped.
+        self.create_subscription(JointState, M.ACTUATOR_TOPIC,
+                                 lambda msg, info: self._input(M.ACTUATOR_TOPIC, "actuator", info,
+                                                               self.adapter.actuator, msg), sensor)
+        for c in P.CORNER_NAMES:
+            topic = M.load_cell_topic(c)
+            self.create_subscription(WrenchStamped, topic,
+                                     lambda msg, info, c=c, topic=topic: self._input(
+                                         topic, "load_cell", info, lambda m: self.adapter.load_cell(c, m), msg),
+                                     sensor)
+        self.create_subscription(Imu, M.IMU_TOPIC,
+                                 lambda msg, info: self._input(M.IMU_TOPIC, "imu", info, self.adapter.imu, msg),
+                                 sensor)
+        self.create_subscription(JointState, M.SWINGARM_TOPIC,
+                                 lambda msg, info: self._input(M.SWINGARM_TOPIC, "swingarm", info,
+                                                               self._on_swingarm, msg), sensor)
+
+    def _input(self, topic: str, stream: str, info: Any, fn: Any, msg: Any) -> None:
+        try:
+            seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+            if seq is not None:
+                last = self._seq.get(topic)
+                if last is not None and seq > last + 1:
+                    self.estimator.ledger.drop(stream, "lost before the node (publisher sequence gap)",
+                                               seq - last - 1)
+                elif last is not None and seq <= last:
+                    self.estimator.counts[f"{stream}:sequence restarted (new or several publishers)"] += 1
+                self._seq[topic] = seq
+        except Exception:  # noqa: BLE001 - the count is best effort, the message is not
+            pass
+        fn(msg)
 
     # -- timers ------------------------------------------------------------------------------
     def _make_timers(self) -> None:
@@ -177,9 +238,9 @@ class SuspensionNode(Node):
 
     # -- inputs and outputs ------------------------------------------------------------------
     def _seen(self, msg: Any) -> None:
-        try:
-            st = M.stamp_ns(msg.header)
-        except Exception:  # noqa: BLE001 - counted by the adapter
+        # the data clock follows admitted stamps only (a stray stamp an hour off moves nothing)
+        st = self.estimator.data_clock
+        if st is None or st == self._last_stamp:
             return
         self._last_stamp = st
         self._last_wall = time.monotonic_ns()
@@ -204,6 +265,12 @@ class SuspensionNode(Node):
             if stamp is None:
                 stamp = self.get_clock().now().nanoseconds
             health = self.estimator.health(stamp)
+            if self.compiling:
+                waited = f"{time.monotonic() - self._warm_started:.1f}"
+                for part in health.values():
+                    part["level"] = "WARN"
+                    part["message"] = f"compiling the filter kernels ({waited} s so far); inputs open when done"
+                health["vehicle"]["compiling"] = "true"
             if self.latencies:
                 lat = sorted(self.latencies)
                 health["vehicle"]["latency stamp to publication, median [ms]"] = f"{lat[len(lat) // 2]:.3f}"
@@ -236,6 +303,7 @@ class SuspensionNode(Node):
         except Exception as exc:  # noqa: BLE001
             return SetParametersResult(successful=False, reason=f"cannot build the estimator: {exc}")
         estimator.counts.update(self.estimator.counts)
+        estimator.ledger = self.estimator.ledger
         estimator.counts["reset:parameters changed"] += 1
         timers = any(new[k] != self._values[k] for k in ("watchdog_period", "diagnostics_period"))
         self._values = new
@@ -285,19 +353,45 @@ class LevelingConsumer(Node):
 
 
 def _spin(node_cls: type, args: Sequence[str] | None) -> int:
-    rclpy.init(args=args)
-    node = node_cls()
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    """Run a node until SIGINT or SIGTERM; exit 0 without a traceback.
+
+    rclpy's own signal handlers shut the context down from inside the handler, which can
+    land while the executor is taking a message (a traceback from ``take_message``). Here the
+    handlers only set a flag; the loop sees it within 0.1 s and shuts down in order."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = executor = None
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        if not stop.is_set():
+            node = node_cls()
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                break
+            except Exception as exc:  # noqa: BLE001 - a failing callback is logged, the node goes on
+                if stop.is_set():
+                    break
+                print(f"{node_cls.__name__}: callback failed ({type(exc).__name__}: {exc})", file=sys.stderr)
+    except KeyboardInterrupt:
         pass
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        for s, h in old.items():
+            signal.signal(s, signal.SIG_IGN)
+        for step in (lambda: executor.shutdown(timeout_sec=1.0) if executor else None,
+                     lambda: node.destroy_node() if node else None,
+                     lambda: rclpy.shutdown() if rclpy.ok() else None):
+            try:
+                step()
+            except Exception:  # noqa: BLE001 - shutting down: nothing left to protect
+                pass
     return 0
 
 
