@@ -39,7 +39,7 @@ def test_colcon_install_space(tmp_path):
     ws = tmp_path / "ws"
     env = {k: v for k, v in os.environ.items() if not k.startswith("COLCON")}
     r = subprocess.run(["colcon", "build", "--base-paths", "src"], cwd=ws, env=env,
-                       capture_output=True, text=True, timeout=300)
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     prefix = ws / "install" / "vertex_suspension"
     exe = prefix / "lib" / "vertex_suspension" / "vertex_suspension"
@@ -49,6 +49,8 @@ def test_colcon_install_space(tmp_path):
     assert (share / "config" / "vertex.yaml").is_file()
     assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "vertex_suspension").is_file()
     site = next(prefix.glob("lib/python3*/site-packages"))
+    # the build cached the compiled kernels of the installed copy (setup.py's install step)
+    assert list((site / "vertex_suspension").rglob("*.nbi")), "no numba cache in the install space"
     run_env = dict(env, PYTHONPATH=str(site), AMENT_PREFIX_PATH=str(prefix))
     out = subprocess.run([str(exe), "landmarks", "--json"], cwd=tmp_path, env=run_env,
                          capture_output=True, text=True, timeout=120)

@@ -81,29 +81,35 @@ def test_burst_at_1khz_four_corners_loses_nothing_silently(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_shutdown_is_clean_every_time(tmp_path, sig):
-    """10 runs per signal (20 in all), each while inputs arrive at 100 Hz: exit 0, no traceback."""
+    """10 runs per signal (20 in all; four nodes at a time), each while inputs arrive at 100 Hz,
+    the signal at a random moment after the inputs opened: exit 0, no traceback."""
     env = _env(2 if sig == signal.SIGINT else 3)
     pub = subprocess.Popen([sys.executable, str(PEER), "live", str(tmp_path / "sent.json"), "--seconds", "600"],
                            env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rng = random.Random(7)
+    results = []
     try:
-        for run in range(10):
-            log = tmp_path / f"node{run}.log"
-            node = _node(env, log)
+        for wave in (range(0, 4), range(4, 8), range(8, 10)):
+            nodes = {run: _node(env, tmp_path / f"node{run}.log") for run in wave}
             try:
-                assert _wait_log(log, "estimating corners", 90.0), log.read_text()
-                time.sleep(rng.uniform(0.0, 0.5))
-                node.send_signal(sig)
-                code = node.wait(timeout=20)
+                for run, node in nodes.items():
+                    log = tmp_path / f"node{run}.log"
+                    assert _wait_log(log, "estimating corners", 120.0), log.read_text()
+                    time.sleep(rng.uniform(0.0, 0.3))
+                    node.send_signal(sig)
+                for run, node in nodes.items():
+                    results.append((run, node.wait(timeout=30), (tmp_path / f"node{run}.log").read_text(errors="replace")))
             finally:
-                if node.poll() is None:
-                    node.kill()
-                    node.wait()
-            text = log.read_text(errors="replace")
-            assert code == 0 and "Traceback" not in text, (run, code, text[-2000:])
+                for node in nodes.values():
+                    if node.poll() is None:
+                        node.kill()
+                        node.wait()
     finally:
         pub.kill()
         pub.wait()
+    assert len(results) == 10
+    for run, code, text in results:
+        assert code == 0 and "Traceback" not in text, (run, code, text[-2000:])
 
 
 def test_diagnostics_say_the_node_is_compiling(tmp_path):

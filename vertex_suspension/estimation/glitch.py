@@ -573,3 +573,147 @@ def offline_filter(x: np.ndarray, factor: float = 3.0, half_window: int = 2,
         s = max(float(np.median(np.abs(nb - m))), floor)
         mask[i] = abs(x[i] - m) > factor * s
     return mask
+
+
+# -- the actuator and load-cell channels, and stuck channels -----------------------------------------
+class CausalOutlierGate:
+    """Outlier rejection without lookahead, for the actuator and load-cell channels.
+
+    Each sample is compared with the straight line through the last accepted samples (up to
+    three, none across a gap longer than ``max_gap``) extrapolated to its time; it is rejected
+    when the residual exceeds ``k`` robust standard deviations of the accepted residuals (at
+    least ``floor``). So a spike, a run of two or three bad samples, or a short held value is
+    rejected sample by sample. A real step is not an outlier: when ``confirm`` rejected samples
+    in a row agree with each other (within the same threshold), the channel re-bases on them and
+    goes on (those samples stay rejected; the next ones are accepted).
+
+    Adds no delay: the caller uses or drops each sample at once. Counts in :attr:`n_rejected`.
+    """
+
+    def __init__(self, floor: float, k: float = 6.0, history: int = 50, confirm: int = 4, max_gap: float = 0.06):
+        self.floor = float(floor)
+        self.k = float(k)
+        self.confirm = int(confirm)
+        self.max_gap = float(max_gap)
+        self._acc: Deque[tuple[float, float]] = deque(maxlen=3)
+        self._resid: Deque[float] = deque(maxlen=history)
+        self._run: list[tuple[float, float]] = []
+        self.n_rejected = 0
+        self.n_rebased = 0
+
+    def threshold(self) -> float:
+        if len(self._resid) >= 5:
+            return max(self.k * 1.4826 * float(np.median(np.abs(np.asarray(self._resid)))), self.floor)
+        return 3.0 * self.floor
+
+    def _predict(self, t: float) -> float | None:
+        acc = [s for s in self._acc if t - s[0] <= self.max_gap * len(self._acc)]
+        if not acc:
+            return None
+        if len(acc) == 1:
+            return acc[-1][1]
+        ts = np.array([s[0] for s in acc])
+        xs = np.array([s[1] for s in acc])
+        slope, icpt = np.polyfit(ts - ts[-1], xs, 1)
+        return float(icpt + slope * (t - ts[-1]))
+
+    def accept(self, t: float, x: float) -> bool:
+        """True: use the sample; False: an outlier (counted)."""
+        pred = self._predict(t)
+        if pred is None:
+            self._acc.clear()
+            self._acc.append((t, x))
+            self._run.clear()
+            return True
+        r = x - pred
+        thr = self.threshold()
+        if abs(r) <= thr:
+            self._acc.append((t, x))
+            self._resid.append(r)
+            self._run.clear()
+            return True
+        self.n_rejected += 1
+        run = self._run
+        if run and abs(x - run[-1][1]) > thr:
+            run.clear()
+        run.append((t, x))
+        if len(run) >= self.confirm:
+            # a new level, not an outlier: re-base on the run
+            self._acc.clear()
+            self._acc.extend(run[-3:])
+            run.clear()
+            self.n_rebased += 1
+        return False
+
+
+class StuckDetector:
+    """A channel that repeats exactly the same value for ``after`` seconds or more is stuck
+    (a frozen driver, a held register). Which channels may legitimately hold a value is the
+    caller's: a noisy load cell never repeats a float, a quantised encoder at rest does."""
+
+    def __init__(self, after: float):
+        self.after = float(after)
+        self._value: float | None = None
+        self._since = 0.0
+        self._t = 0.0
+        self.episodes = 0
+        self._stuck = False
+
+    def push(self, t: float, x: float) -> None:
+        if self._value is None or x != self._value:
+            self._value, self._since = x, t
+            self._stuck = False
+        elif not self._stuck and t - self._since >= self.after:
+            self._stuck = True
+            self.episodes += 1
+        self._t = t
+
+    @property
+    def stuck_for(self) -> float:
+        """Seconds the current value has been held, when stuck (else 0)."""
+        return self._t - self._since if self._stuck else 0.0
+
+
+#: per channel: (outlier floor [SI], stuck after [s]) of :func:`make_channel_guard`
+CHANNEL_DEFAULTS = {"actuator": (0.02 * 0.0254, 2.0), "load_cell": (4.0 * 13.3447, 0.1)}
+
+
+def make_channel_guard(channel: str, **kw) -> CausalOutlierGate:
+    """The outlier gate of the actuator or load-cell channel (floors in ``CHANNEL_DEFAULTS``)."""
+    floor = kw.pop("floor", CHANNEL_DEFAULTS[channel][0])
+    return CausalOutlierGate(floor, **kw)
+
+
+class HeldWhileDriven:
+    """The encoder is stuck when it repeats the same value for ``after`` seconds while the
+    actuator (which drives the swingarm through the SEE) has moved by more than ``drive``
+    metres: a corner at rest legitimately holds one encoder count for minutes."""
+
+    def __init__(self, after: float = 0.5, drive: float = 0.002):
+        self.after, self.drive = float(after), float(drive)
+        self._value: float | None = None
+        self._since = 0.0
+        self._t = 0.0
+        self._d0: float | None = None
+        self._d: float | None = None
+        self.episodes = 0
+        self._stuck = False
+
+    def push_actuator(self, t: float, d: float) -> None:
+        self._d = d
+        if self._d0 is None:
+            self._d0 = d
+
+    def push_encoder(self, t: float, theta: float) -> None:
+        if self._value is None or theta != self._value:
+            self._value, self._since, self._d0 = theta, t, self._d
+            self._stuck = False
+        elif (not self._stuck and t - self._since >= self.after and self._d is not None and self._d0 is not None
+              and abs(self._d - self._d0) > self.drive):
+            self._stuck = True
+            self.episodes += 1
+        self._t = t
+
+    @property
+    def stuck_for(self) -> float:
+        return self._t - self._since if self._stuck else 0.0

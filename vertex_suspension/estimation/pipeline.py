@@ -21,7 +21,7 @@ import numpy as np
 
 from ..model.dynamics import CornerModel
 from .corner import CornerEstimate, CornerEstimator, EstimatorSettings
-from .glitch import make_glitch_filter
+from .glitch import HeldWhileDriven, StuckDetector, make_channel_guard, make_glitch_filter
 
 
 @dataclass
@@ -48,6 +48,9 @@ class CornerPipeline:
         #: time of the newest sample each stream had accepted (past the checks and the glitch
         #: filter): staleness follows these, never a sample that was rejected
         self.accepted_t: dict[str, float | None] = {"encoder": None, "actuator": None, "load_cell": None}
+        #: outliers of the actuator and load-cell channels, and stuck channels (:mod:`.glitch`)
+        self.guards = {"actuator": make_channel_guard("actuator"), "load_cell": make_channel_guard("load_cell")}
+        self.stuck = {"encoder": HeldWhileDriven(), "load_cell": StuckDetector(0.1)}
 
     def set_model(self, model: CornerModel) -> None:
         """Swap the corner model (e.g. a new load share) keeping the filter state."""
@@ -76,6 +79,10 @@ class CornerPipeline:
 
     def push_actuator(self, t: float, d: float, v: float | None = None) -> None:
         if self._check("actuator", t, d, v):
+            if not self.guards["actuator"].accept(t, d):
+                self.counts["actuator:rejected:outlier"] += 1
+                return
+            self.stuck["encoder"].push_actuator(t, d)
             self.estimator.add_actuator(t, d, v)
             self.accepted_t["actuator"] = t
             self.counts["actuator:used"] += 1
@@ -85,6 +92,10 @@ class CornerPipeline:
             self.counts["load_cell:rejected:no load cell on this corner"] += 1
             return
         if self._check("load_cell", t, force):
+            self.stuck["load_cell"].push(t, force)
+            if not self.guards["load_cell"].accept(t, force):
+                self.counts["load_cell:rejected:outlier"] += 1
+                return
             heapq.heappush(self._queue, (t, self._seq, force))
             self._seq += 1
 
@@ -95,6 +106,7 @@ class CornerPipeline:
         output transform)."""
         if not self._check("encoder", t, theta, velocity):
             return []
+        self.stuck["encoder"].push_encoder(t, theta)
         return self._process(self.glitch.push(t, theta, velocity), estimates)
 
     def flush(self) -> list[CornerEstimate]:

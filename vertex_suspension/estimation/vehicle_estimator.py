@@ -406,6 +406,13 @@ class VehicleEstimator:
                       **{f"filter {k}": str(v) for k, v in pipe.estimator.ufilter.counts.items()}}
             level = "ERROR" if stale else ("OK" if pipe.estimator.initialised else "WARN")
             msg = stale or ("estimating" if pipe.estimator.initialised else "waiting for data")
+            for ch, det in pipe.stuck.items():
+                if det.episodes:
+                    counts[f"{ch} stuck episodes"] = str(det.episodes)
+                if det.stuck_for > 0.0:
+                    counts[f"{ch} stuck for [s]"] = f"{det.stuck_for:.2f}"
+                    level = "ERROR" if level == "ERROR" else "WARN"
+                    msg = f"{msg}; {ch} stuck (same value for {det.stuck_for:.2f} s)"
             out[c] = {"level": level, "message": msg, **counts}
         out["vehicle"] = {"level": "OK", "message": "", **{k: str(v) for k, v in self.counts.items()},
                           **self.ledger.flat()}

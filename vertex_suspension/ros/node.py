@@ -45,6 +45,7 @@ from std_srvs.srv import Trigger
 
 from . import messages as M
 from . import node_params as P
+from .warmup import warm_up
 from ..estimation.vehicle_estimator import Frame
 
 RCLPY_TYPES = M.MessageTypes(JointState=JointState, Header=Header, Time=Time, DiagnosticArray=DiagnosticArray,
@@ -66,28 +67,6 @@ def _descriptor(p: P.Param) -> ParameterDescriptor:
     if p.name == "corners":
         d.additional_constraints = "a non-empty subset of fr, fl, rr, rl"
     return d
-
-
-def warm_up(values: dict[str, Any]) -> None:
-    """Run a throw-away estimator over a few samples so that the compiled kernels are loaded
-    (numba cache) before the first real message: the first outputs then come as fast as the rest."""
-    est = P.make_estimator(values)
-    names = list(est.corner_names)
-    for c in names:
-        p = est.config.corner(c)
-        break
-    from ..model.kinematics import Geometry
-    g = Geometry.from_params(p)
-    theta = 0.26
-    d = float(g.actuator_length(theta, 0.0)[0])
-    load_cells = [c for c in names if est.config.corner(c).load_cell]
-    for k in range(8):
-        st = 1_000_000_000 + k * 10_000_000
-        est.actuator(st, names, [d] * len(names), [0.0] * len(names))
-        for c in load_cells:                 # the load-cell update's kernel too
-            est.load_cell(c, st, 0.0)
-        est.imu(st, 0.0, 0.0, 0.0, 1.0)
-        est.swingarm(st, names, [theta] * len(names))
 
 
 class SuspensionNode(Node):
