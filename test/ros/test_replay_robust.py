@@ -9,6 +9,7 @@ import shutil
 import struct
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from vertex_suspension.model.params import load_config
@@ -181,3 +182,43 @@ def test_replay_summary_accounts_for_every_input(mcap_bag, tmp_path, capsys):
     ins = summary["inputs"]
     assert ins["swingarm"]["received"] == read[M.SWINGARM_TOPIC]
     assert ins["actuator"]["received"] == read[M.ACTUATOR_TOPIC]
+
+
+# -- corrupted bags, drawn by Hypothesis -------------------------------------------------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+corruption = st.tuples(st.sampled_from(["truncate", "flip", "zero"]), st.floats(0.0, 1.0), st.integers(1, 512),
+                       st.integers(1, 255))
+
+
+def _corrupt(src: Path, dst: Path, how) -> None:
+    kind, where, length, xor = how
+    if dst.exists():
+        shutil.rmtree(dst)
+    shutil.copytree(src, dst)
+    f = next(p for p in dst.iterdir() if p.suffix in (".mcap", ".db3"))
+    data = bytearray(f.read_bytes())
+    at = int(where * (len(data) - 1))
+    if kind == "truncate":
+        data = data[:at]
+    else:
+        for k in range(at, min(at + length, len(data))):
+            data[k] = (data[k] ^ xor) if kind == "flip" else 0
+    f.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(how=corruption)
+def test_any_corrupted_bag_replays_without_raising(mcap_bag, sqlite_bag, tmp_path, storage, how):
+    src = mcap_bag if storage == "mcap" else sqlite_bag
+    bag = tmp_path / "corrupt"
+    _corrupt(src, bag, how)
+    reports: list = []
+    sum(1 for _ in bags.read_messages([bag], reports=reports))
+    assert reports[0].error is None or "\n" not in reports[0].error        # one line
+    res = replay.run_replay([bag], progress=False, keep_frames=True)
+    assert res.summary["unaccounted"] == {}
+    for f in res.frames:
+        assert all(np.isfinite(v) for v, ok in zip(f.values, f.valid) if ok)
