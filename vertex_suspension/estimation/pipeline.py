@@ -48,8 +48,10 @@ class CornerPipeline:
         #: time of the newest sample each stream had accepted (past the checks and the glitch
         #: filter): staleness follows these, never a sample that was rejected
         self.accepted_t: dict[str, float | None] = {"encoder": None, "actuator": None, "load_cell": None}
-        #: outliers of the actuator and load-cell channels, and stuck channels (:mod:`.glitch`)
-        self.guards = {"actuator": make_channel_guard("actuator"), "load_cell": make_channel_guard("load_cell")}
+        #: outliers of the actuator channel, and stuck channels (:mod:`.glitch`); the load cell's
+        #: outliers are the filter's innovation gate's (it follows the fast force changes of an
+        #: impulse, which no extrapolation of the channel alone does)
+        self.guards = {"actuator": make_channel_guard("actuator")}
         self.stuck = {"encoder": HeldWhileDriven(), "load_cell": StuckDetector(0.1)}
 
     def set_model(self, model: CornerModel) -> None:
@@ -93,9 +95,6 @@ class CornerPipeline:
             return
         if self._check("load_cell", t, force):
             self.stuck["load_cell"].push(t, force)
-            if not self.guards["load_cell"].accept(t, force):
-                self.counts["load_cell:rejected:outlier"] += 1
-                return
             heapq.heappush(self._queue, (t, self._seq, force))
             self._seq += 1
 

@@ -30,13 +30,15 @@ def warm_up(values: dict[str, Any] | None = None) -> None:
     theta = 0.26
     d = float(g.actuator_length(theta, 0.0)[0])
     load_cells = [c for c in names if est.config.corner(c).load_cell]
-    for k in range(8):
+    for k in range(40):             # past the glitch filter's lookahead and the filter's start
         st = 1_000_000_000 + k * 10_000_000
         est.actuator(st, names, [d] * len(names), [0.0] * len(names))
         for c in load_cells:                 # the load-cell update's kernel too
             est.load_cell(c, st, 0.0)
         est.imu(st, 0.0, 0.0, 0.0, 1.0)
-        est.swingarm(st, names, [theta] * len(names))
+        est.swingarm(st, names, [theta + 1e-4 * (k % 3)] * len(names))
+    est.frames(st + 500_000_000)                                   # a nowcast ahead (the watchdog's)
+    est.swingarm(st + 3600 * 1_000_000_000, names, [theta] * len(names))   # a stamp far ahead
 
 
 def main(argv: list[str] | None = None) -> int:
