@@ -4,7 +4,8 @@
 the property tests draw (stamps zero, repeated, backwards, an hour or a day ahead, 2**62 ns;
 arrays of any length; NaN, inf, 1e300, angles outside the travel), each after a 0.3 s
 SYNTHETIC prefix, timed one by one through the estimator: the worst one (a maximum, which is
-the figure asked for: it bounds the work per message) and the median.
+the figure asked for: it bounds the work per message, and on this shared machine it includes
+whatever preempted the process), the 99th percentile and the median.
 
 ``burst_loss_silent`` (must be 0) / ``burst_dropped_counted``: the live node over rclpy and Fast
 DDS, four corners at 1 kHz for 3 s (10x the nominal rate): messages sent minus those received
@@ -291,6 +292,7 @@ def _outliers():
 BENCHMARKS = {
     "max_message_ms": lambda: max(_messages()),
     "message_ms_median": lambda: statistics.median(_messages()),
+    "message_ms_p99": lambda: float(np.percentile(_messages(), 99)),
     "burst_loss_silent": lambda: _burst()[0],
     "burst_dropped_counted": lambda: _burst()[1],
     "cold_start_s": lambda: _cold_start()[0],

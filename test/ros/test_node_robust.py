@@ -81,7 +81,7 @@ def test_burst_at_1khz_four_corners_loses_nothing_silently(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_shutdown_is_clean_every_time(tmp_path, sig):
-    """10 runs per signal (20 in all; four nodes at a time), each while inputs arrive at 100 Hz,
+    """10 runs per signal (20 in all; five nodes at a time), each while inputs arrive at 100 Hz,
     the signal at a random moment after the inputs opened: exit 0, no traceback."""
     env = _env(2 if sig == signal.SIGINT else 3)
     pub = subprocess.Popen([sys.executable, str(PEER), "live", str(tmp_path / "sent.json"), "--seconds", "600"],
@@ -89,7 +89,7 @@ def test_shutdown_is_clean_every_time(tmp_path, sig):
     rng = random.Random(7)
     results = []
     try:
-        for wave in (range(0, 4), range(4, 8), range(8, 10)):
+        for wave in (range(0, 5), range(5, 10)):
             nodes = {run: _node(env, tmp_path / f"node{run}.log") for run in wave}
             try:
                 for run, node in nodes.items():

@@ -114,7 +114,7 @@ class SuspensionNode(Node):
     # -- start: compiled kernels, then the inputs ------------------------------------------------
     def _warm_up(self, values: dict[str, Any]) -> None:
         try:
-            warm_up(values)
+            warm_up(values, thorough=False)
         except Exception as exc:  # noqa: BLE001 - the node runs uncompiled-warm rather than not at all
             self._warm_error = f"{type(exc).__name__}: {exc}"
 

@@ -18,10 +18,12 @@ from typing import Any
 from . import node_params as P
 
 
-def warm_up(values: dict[str, Any] | None = None) -> None:
+def warm_up(values: dict[str, Any] | None = None, thorough: bool = True) -> None:
     """Run a throw-away estimator over a few samples so that every kernel of the node's and the
     replay's path is compiled or loaded (numba cache) before the first real message: the first
-    outputs then come as fast as the rest."""
+    outputs then come as fast as the rest. ``thorough``: also a short SYNTHETIC impulse with
+    spurious samples (the set-up's step: every kernel built and cached); the node's start does
+    the quick part only (the cache then serves the rest on first use, in milliseconds)."""
     from ..model.kinematics import Geometry
 
     est = P.make_estimator(values if values is not None else P.defaults())
@@ -39,6 +41,30 @@ def warm_up(values: dict[str, Any] | None = None) -> None:
         est.swingarm(st, names, [theta + 1e-4 * (k % 3)] * len(names))
     est.frames(st + 500_000_000)                                   # a nowcast ahead (the watchdog's)
     est.swingarm(st + 3600 * 1_000_000_000, names, [theta] * len(names))   # a stamp far ahead
+    if not thorough:
+        return
+    # a SYNTHETIC obstacle impulse with the logger's spurious samples on every corner: the paths
+    # of the filter a constant input never takes (innovation gate, gate recovery, impulse
+    # detection, the glitch filter's rejections)
+    from ..model.dynamics import CornerModel
+    from ..sim.synthetic import SensorModel, impulse_scenario, record
+
+    est = P.make_estimator(values if values is not None else P.defaults())
+    recs = {}
+    for i, c in enumerate(names):
+        m = CornerModel(est.config.corner(c))
+        recs[c] = record(m, impulse_scenario(m, theta_deg=15.0, magnitude=8000.0, duration=0.1, t0=0.4, t_end=1.2),
+                         SensorModel(), seed=i)
+    n = min(len(r.actuator_t) for r in recs.values())
+    for k in range(n):
+        st = 1_000_000_000 + int(round(recs[names[0]].actuator_t[k] * 1e9))
+        est.actuator(st, names, [recs[c].actuator_d[k] for c in names], [recs[c].actuator_velocity[k] for c in names])
+        for c in load_cells:
+            if recs[c].load_cell_force is not None:
+                est.load_cell(c, st, float(recs[c].load_cell_force[k]))
+        est.imu(st, 0.0, 0.0, 0.0, 1.0)
+        est.swingarm(st, names, [recs[c].encoder_theta[min(k, len(recs[c].encoder_theta) - 1)] for c in names],
+                     [recs[c].encoder_velocity[min(k, len(recs[c].encoder_velocity) - 1)] for c in names])
 
 
 def main(argv: list[str] | None = None) -> int:
