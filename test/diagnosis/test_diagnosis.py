@@ -45,7 +45,8 @@ def _snapshots(p, n=400, seed=0):
 
 
 def test_every_effect_has_a_candidate_of_another_form(fl):
-    assert set(I.INJECTABLE) == set(C.CANDIDATES)
+    # the rover's effects; the sensor path's have candidates of their own (test_diagnosis_truth)
+    assert set(I.INJECTABLE) == set(C.CANDIDATES) - set(C.SENSOR_CANDIDATES)
     k = _snapshots(fl)
     for name in I.INJECTABLE:
         inj = I.make(name, STRONG[name], fl)

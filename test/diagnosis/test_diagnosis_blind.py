@@ -57,7 +57,8 @@ def test_small_blind_test_and_no_gap_on_effect_free_data(fr, tmp_path):
                         keep=True)
     saved = json.loads((tmp_path / "blindtest.json").read_text())
     for key in ("trials", "top1_accuracy", "top1_accuracy_per_effect", "median_holdout_reduction",
-                "false_alarm_rate", "confusion"):
+                "false_alarm_rate", "confusion", "verdict_counts", "recall", "precision", "where_accuracy",
+                "sigma_coverage", "seed"):
         assert key in saved
     assert saved["trials"] == 2
     assert sum(sum(row.values()) for row in saved["confusion"].values()) == 2
@@ -69,7 +70,10 @@ def test_small_blind_test_and_no_gap_on_effect_free_data(fr, tmp_path):
     null = next(r for r in res["results"] if r["truth"] == "none")
     out = tmp_path / "null_report"
     rep = report.write(null["_diagnosis"], out)
-    assert rep["verdict"] == report.NO_GAP and rep["selected"] == []
+    assert rep["verdict"] == "no_gap" and rep["verdict_text"] == report.NO_GAP and rep["selected"] == []
+    assert saved["verdict_counts"]["no_gap"] >= 1 and sum(saved["verdict_counts"].values()) == 2
+    for ch, t in rep["channels"].items():          # per channel, training and held out
+        assert not t["train"]["before"]["significant"] and not t["holdout"]["before"]["significant"]
     assert rep["synthetic_data"] is True and "SYNTHETIC" in (out / "report.md").read_text()
     for key in ("regions", "candidates", "selected", "baseline", "final"):
         assert key in rep

@@ -82,6 +82,7 @@ class MomentArmGeometry(WheelPointElement):
     description = "moment arm: factors on the swingarm and over-wheel lengths"
     parameters = {"f_swingarm": (1.0, 0.85, 1.15), "f_over_wheel": (1.0, 0.85, 1.15)}
     units = {"f_swingarm": "-", "f_over_wheel": "-"}
+    plausible = {"f_swingarm": (0.9, 1.1), "f_over_wheel": (0.9, 1.1)}
 
     def wheel0(self) -> tuple[Array, Array]:
         r = self.p.rover
@@ -123,6 +124,7 @@ class DirectionalFriction(Candidate):
     description = "extra Coulomb pivot friction torque, one level per direction"
     parameters = {"torque_up": (0.0, -9.0, 400.0), "torque_down": (0.0, -9.0, 400.0)}
     units = {"torque_up": "N m", "torque_down": "N m"}
+    plausible = {"torque_up": (-9.0, 300.0), "torque_down": (-9.0, 300.0)}
 
     def generalized_force(self, k: Snapshot) -> Array:
         w = k.theta_dot
@@ -142,6 +144,8 @@ class StictionHold(Candidate):
     parameters = {"peak": (0.0, 0.0, 600.0), "velocity": (0.01, 0.001, 0.1)}   #: up to the sweep's block speeds
     event_parameters = {"hold": (0.0, -600.0, 600.0)}
     units = {"peak": "N m", "velocity": "rad/s", "hold": "N m"}
+    shape_parameters = ("velocity",)
+    plausible = {"peak": (0.0, 500.0)}
     needs_onset = True
     release = 0.02      #: s, the hold fades over this time after the impulse starts
 
@@ -184,6 +188,7 @@ class BushingCompliance(Candidate):
     description = "factor on the bushing + strap (or load-cell bushing) rate"
     parameters = {"rate_factor": (1.0, 0.2, 5.0)}
     units = {"rate_factor": "-"}
+    plausible = {"rate_factor": (0.3, 3.0)}
 
     def member_force(self, k: Snapshot) -> Array:
         return _member_law(self.p, k.see_delta, self.rate_factor)
@@ -211,6 +216,8 @@ class MemberDeadband(Candidate):
     #: not determined by the angle there), as a fraction of the half width, per run
     event_parameters = {"centre": (0.0, -1.0, 1.0)}
     units = {"width": "m", "centre": "-"}
+    shape_parameters = ("centre",)
+    plausible = {"width": (0.0, 0.01)}
 
     def __init__(self, p: CornerParams, **params: Any):
         super().__init__(p, **params)
@@ -257,6 +264,8 @@ class PowerLawDamping(Candidate):
     parameters = {"c_up": (0.0, -1500.0, 30000.0), "c_down": (0.0, -1500.0, 30000.0),
                   "exponent": (0.0, -0.5, 0.8)}
     units = {"c_up": "N s/m at 0.1 m/s", "c_down": "N s/m at 0.1 m/s", "exponent": "-"}
+    shape_parameters = ("exponent",)
+    plausible = {"c_up": (-1500.0, 20000.0), "c_down": (-1500.0, 20000.0)}
     v_ref = 0.1
 
     def generalized_force(self, k: Snapshot) -> Array:
@@ -276,6 +285,7 @@ class AngleDamping(Candidate):
     knots = tuple(float(np.radians(a)) for a in (-10.0, 5.0, 20.0, 35.0))
     parameters = {f"c{i}": (0.0, -150.0, 4000.0) for i in range(4)}
     units = {f"c{i}": "N m s/rad" for i in range(4)}
+    plausible = {f"c{i}": (-150.0, 3000.0) for i in range(4)}
 
     def generalized_force(self, k: Snapshot) -> Array:
         th = np.clip(k.theta, self.knots[0], self.knots[-1])
@@ -299,6 +309,13 @@ class DualRateError(Candidate):
     parameters = {"f_upper": (1.0, 0.6, 1.4), "f_lower": (1.0, 0.6, 1.4),
                   "d_preload": (0.0, -0.04, 0.04), "d_rings": (0.0, -0.04, 0.04)}
     units = {"f_upper": "-", "f_lower": "-", "d_preload": "m", "d_rings": "m"}
+
+    @staticmethod
+    def plausible(p: CornerParams) -> dict[str, tuple[float, float]]:
+        """Coil rates within 25 % of the datasheet's; the preload changed by at most half of
+        itself; the crossover rings moved by at most 25 mm."""
+        return {"f_upper": (0.75, 1.25), "f_lower": (0.75, 1.25),
+                "d_preload": (-0.5 * p.go.preload, 0.5 * p.go.preload), "d_rings": (-0.025, 0.025)}
 
     def _go(self) -> SimpleNamespace:
         go = self.p.go
@@ -331,3 +348,136 @@ CANDIDATES: dict[str, type[ForceElement]] = {
     "damping_angle": AngleDamping,
     "spring": DualRateError,
 }
+
+
+# ---------------------------------------------------------------------------------------------
+# Sensor and timing errors: they change what is measured, not how the corner moves
+# ---------------------------------------------------------------------------------------------
+class SensorCandidate(Candidate):
+    """Base of the sensor and timing candidates (``sensor = True``). They add no force; the
+    evaluator applies their maps: ``force_sample_angle`` (which angle the logged force sample
+    belongs to), ``true_angle`` (measured -> true angle and rate), ``measured_angle`` (true ->
+    logged angle) and ``measured_force`` (true -> logged load-cell force, with the block time
+    ``t`` [s from the sweep's first block]). Every map is the identity at the null."""
+
+    sensor = True
+
+    def generalized_force(self, k: Snapshot) -> Array:
+        return np.zeros(np.shape(k.theta))
+
+    def force_sample_angle(self, theta: Array, theta_dot: Array) -> tuple[Array, Array]:
+        return theta, theta_dot
+
+    def true_angle(self, theta: Array, theta_dot: Array) -> tuple[Array, Array]:
+        return theta, theta_dot
+
+    def measured_angle(self, theta: Array) -> Array:
+        return theta
+
+    def measured_force(self, force: Array, t: Array) -> Array:
+        return force
+
+
+class EncoderOffset(SensorCandidate):
+    """Swingarm encoder zero error: the logged angle is the true one plus ``offset``."""
+
+    name = "cand_encoder_offset"
+    effect = "encoder_offset"
+    description = "swingarm encoder offset (zero error)"
+    parameters = {"offset": (0.0, -np.radians(3.0), np.radians(3.0))}
+    units = {"offset": "rad"}
+    plausible = {"offset": (-np.radians(2.0), np.radians(2.0))}
+
+    def true_angle(self, theta, theta_dot):
+        return theta - np.asarray(self.offset, float), theta_dot
+
+    def measured_angle(self, theta):
+        return theta + np.asarray(self.offset, float)
+
+
+class EncoderScale(SensorCandidate):
+    """Swingarm encoder gain error: the logged angle is ``(1 + scale)`` times the true one."""
+
+    name = "cand_encoder_scale"
+    effect = "encoder_scale"
+    description = "swingarm encoder scale (gain) error"
+    parameters = {"scale": (0.0, -0.1, 0.1)}
+    units = {"scale": "-"}
+    plausible = {"scale": (-0.06, 0.06)}
+
+    def true_angle(self, theta, theta_dot):
+        f = 1.0 + np.asarray(self.scale, float)
+        return theta / f, theta_dot / f
+
+    def measured_angle(self, theta):
+        return theta * (1.0 + np.asarray(self.scale, float))
+
+
+class LoadCellOffset(SensorCandidate):
+    """Load-cell zero error: ``offset`` [N] added to every logged force."""
+
+    name = "cand_load_cell_offset"
+    effect = "load_cell_offset"
+    description = "load-cell offset (zero error)"
+    parameters = {"offset": (0.0, -250.0, 250.0)}
+    units = {"offset": "N"}
+    plausible = {"offset": (-180.0, 180.0)}
+
+    def measured_force(self, force, t):
+        return force + np.asarray(self.offset, float)
+
+
+class LoadCellScale(SensorCandidate):
+    """Load-cell gain error: the logged force is ``(1 + scale)`` times the true one."""
+
+    name = "cand_load_cell_scale"
+    effect = "load_cell_scale"
+    description = "load-cell scale (gain) error"
+    parameters = {"scale": (0.0, -0.2, 0.2)}
+    units = {"scale": "-"}
+    plausible = {"scale": (-0.12, 0.12)}
+
+    def measured_force(self, force, t):
+        return force * (1.0 + np.asarray(self.scale, float))
+
+
+class LoadCellDrift(SensorCandidate):
+    """Load-cell drift: an offset growing at ``rate`` [N/s] from the sweep's start."""
+
+    name = "cand_load_cell_drift"
+    effect = "load_cell_drift"
+    description = "load-cell drift (offset growing linearly in time)"
+    parameters = {"rate": (0.0, -5.0, 5.0)}
+    units = {"rate": "N/s"}
+    plausible = {"rate": (-2.5, 2.5)}
+
+    def measured_force(self, force, t):
+        return force + np.asarray(self.rate, float) * t
+
+
+class TimeSkew(SensorCandidate):
+    """Time skew between the streams: the load cell stamped ``delay`` [s] late against the
+    encoder, so a logged force belongs to the angle the encoder read ``delay`` earlier
+    (first order: ``theta - delay theta_dot``)."""
+
+    name = "cand_time_skew"
+    effect = "time_skew"
+    description = "time skew between the load-cell and encoder streams"
+    parameters = {"delay": (0.0, -1.0, 1.0)}
+    units = {"delay": "s"}
+    plausible = {"delay": (-0.6, 0.6)}
+
+    def force_sample_angle(self, theta, theta_dot):
+        return theta - np.asarray(self.delay, float) * theta_dot, theta_dot
+
+
+#: the sensor and timing candidates
+SENSOR_CANDIDATES: dict[str, type[ForceElement]] = {
+    "encoder_offset": EncoderOffset,
+    "encoder_scale": EncoderScale,
+    "load_cell_offset": LoadCellOffset,
+    "load_cell_scale": LoadCellScale,
+    "load_cell_drift": LoadCellDrift,
+    "time_skew": TimeSkew,
+}
+CANDIDATES.update(SENSOR_CANDIDATES)

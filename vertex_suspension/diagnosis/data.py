@@ -258,6 +258,25 @@ def _bag_synthetic_flag(path: str | Path) -> bool:
         return False
 
 
+def hold_out_sweep_tail(train: Dataset, holdout: Dataset, share: float = 1.0 / 3.0) -> tuple[Dataset, Dataset, str | None]:
+    """A held-out design that cannot hide the quasi-static channel: when the training data
+    hold a sweep and the held-out data none, the last ``share`` of each training sweep (in
+    time) is moved to the held-out data. Returns the new sets and a note (None: unchanged)."""
+    if not train.sweeps or holdout.sweeps or share <= 0.0:
+        return train, holdout, None
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"sweep hold-out share must lie in (0, 1), got {share}")
+    tr, ho = Dataset(list(), list(train.impulses)), Dataset(list(), list(holdout.impulses))
+    for s in train.sweeps:
+        cut = s.t[0] + (1.0 - share) * (s.t[-1] - s.t[0])
+        for part, m, tag in ((tr, s.t < cut, "/train"), (ho, s.t >= cut, "/held-out")):
+            part.sweeps.append(SweepData(s.name + tag, s.t[m], s.theta[m], s.theta_dot[m], s.force[m], s.sigma,
+                                         s.corner, s.synthetic, dict(s.meta, split_from=s.name)))
+    note = (f"the held-out data held no sweep: the last {100 * share:.0f} % of each training sweep (in time) "
+            "was held out, so that quasi-static effects are scored on held-out data")
+    return tr, ho, note
+
+
 def load(paths: Sequence[str | Path], corner: str = "fr") -> Dataset:
     ds = Dataset()
     for p in paths:

@@ -102,13 +102,34 @@ def chi2_blocks(blocks: Sequence[np.ndarray]) -> np.ndarray:
     return np.array([float(np.dot(b, b)) for b in blocks])
 
 
-def bic_gain(blocks0: Sequence[np.ndarray], blocks1: Sequence[np.ndarray], k: int) -> tuple[float, float]:
-    """Held-out BIC gain of blocks1 over blocks0 with k extra parameters, and N_eff."""
-    f = np.array([independent_share(b) for b in blocks1])
-    n = np.array([b.size for b in blocks1])
+def reference_shares(blocks_ref: Sequence[np.ndarray]) -> np.ndarray:
+    """One effective-sample weighting per block, fixed by the reference model's residual: every
+    candidate compared against that reference is weighted alike, so a better held-out fit never
+    scores lower."""
+    return np.array([independent_share(b) for b in blocks_ref])
+
+
+def bic_gain(blocks0: Sequence[np.ndarray], blocks1: Sequence[np.ndarray], k: int,
+             shares: np.ndarray | None = None) -> tuple[float, float]:
+    """Held-out BIC gain of blocks1 over the reference blocks0 with k extra parameters, and
+    N_eff. ``shares``: the per-block effective-sample shares (default: the reference's)."""
+    f = reference_shares(blocks0) if shares is None else np.asarray(shares, float)
+    n = np.array([b.size for b in blocks0])
     n_eff = float(max(np.sum(f * n), 2.0))
     d = float(np.sum(f * (chi2_blocks(blocks0) - chi2_blocks(blocks1))))
     return d - k * np.log(n_eff), n_eff
+
+
+def channel_gains(ev: Evaluator, blocks0: Sequence[np.ndarray], blocks1: Sequence[np.ndarray],
+                  shares: np.ndarray) -> dict[str, float]:
+    """Weighted chi-square gain per channel (positive: blocks1 fits that channel better)."""
+    from .verdict import channel_of
+    out: dict[str, float] = {}
+    d = shares * (chi2_blocks(blocks0) - chi2_blocks(blocks1))
+    for (kind, _), x in zip(ev.blocks(), d):
+        ch = channel_of(kind)
+        out[ch] = out.get(ch, 0.0) + float(x)
+    return out
 
 
 @dataclass
@@ -121,6 +142,9 @@ class Fit:
     k: int = 0
     cov: np.ndarray | None = None
     warnings: list[str] = field(default_factory=list)
+    channel_gain: dict[str, float] = field(default_factory=dict)   #: held-out, per channel
+    refused: str | None = None          #: why it may not explain the gap (a held-out channel worse)
+    implausible: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -137,6 +161,9 @@ class Diagnosis:
     final: Fit | None
     rounds: list[dict]
     timing: dict[str, float]
+    gap_before: dict = field(default_factory=dict)     #: per-channel tests of the nominal model
+    design: list[str] = field(default_factory=list)    #: notes on the held-out design
+    dropped: list[dict] = field(default_factory=list)  #: parameters / effects within 2 sigma of null
 
     @property
     def significant(self) -> bool:
@@ -267,21 +294,39 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
         f.cov = covariance(f.train)
     ranking = sorted(names, key=lambda n: -singles[n].score)
     timing["holdout_s"] = time.perf_counter() - t_start
-    # 4. forward selection ------------------------------------------------------------------
+    # 4. is there a gap at all? decided per channel on the nominal model, before any candidate
+    from . import verdict as V
+    gap_before = V.channel_tests(ev_t, base_t.blocks, ev_h, base_h.blocks)
+    design = _design_notes(train, holdout)
+    significant = V.significant_channels(gap_before)
+    # plausibility of every fit
+    for f in singles.values():
+        _plausibility(p, lib, f)
+    # 5. forward selection ------------------------------------------------------------------
     bar.set_description("forward selection")
     selected: list[str] = []
     rounds: list[dict] = []
     current: Fit | None = None
-    if singles[ranking[0]].score > THRESHOLD:
-        selected = [ranking[0]]
-        current = singles[ranking[0]]
-        rounds.append({"added": ranking[0], "score": current.score})
+    if not significant:
+        rounds.append({"stopped": "no channel has a significant gap (nominal model, training and held-out)"})
+    else:
+        for n in ranking:
+            f = singles[n]
+            if f.score <= THRESHOLD:
+                break
+            if f.refused:
+                rounds.append({"refused": n, "score": float(f.score), "why": f.refused})
+                continue
+            selected = [n]
+            current = f
+            rounds.append({"added": n, "score": float(f.score)})
+            break
     while current is not None and len(selected) < MAX_SELECTED:
         if _gap(current.holdout.blocks) < REMAINING_GAP:
             rounds.append({"stopped": "the remaining held-out gap is within the noise",
                            "gap": _gap(current.holdout.blocks)})
             break
-        cands = [n for n in ranking if n not in selected and singles[n].score > 0][:4]
+        cands = [n for n in ranking if n not in selected and singles[n].score > 0 and not singles[n].refused][:4]
         if not cands:
             break
         combos = []
@@ -299,24 +344,128 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
         ref = _holdout(ev_t, ev_h, current.holdout, combos, bar, reference=current)
         if ref is not current.holdout:
             current.holdout = ref
-        top = max(combos, key=lambda c: c.score)
-        share = 1.0 - top.holdout.cost / max(current.holdout.cost, 1e-300)
-        ok = top.score > THRESHOLD and share >= MIN_SHARE
-        rounds.append({"tried": [c.key[-1] for c in combos], "scores": [float(c.score) for c in combos],
-                       "added": top.key[-1] if ok else None, "score": float(top.score),
-                       "share_of_remaining_misfit": float(share)})
-        if not ok:
+        shares = reference_shares(ref.blocks)
+        info = []
+        for c in combos:
+            n = c.key[-1]
+            # the effects already selected must stay significant beside the new one: the joint
+            # model against the new effect alone (its single fit)
+            alone = singles[n]
+            kept, _ = bic_gain(alone.holdout.blocks, c.holdout.blocks, c.k - alone.k, shares)
+            share = 1.0 - c.holdout.cost / max(current.holdout.cost, 1e-300)
+            why = []
+            if c.score <= THRESHOLD:
+                why.append("not significant on its own in the joint fit")
+            if share < MIN_SHARE:
+                why.append(f"removes only {100 * share:.0f} % of the remaining held-out misfit")
+            if c.refused:
+                why.append(c.refused)
+            if kept <= THRESHOLD and len(selected) == 1:
+                why.append(f"{' + '.join(selected)} no longer significant beside it ({kept:.0f})")
+            info.append({"candidate": n, "score": float(c.score), "share_of_remaining_misfit": float(share),
+                         "selected_still_significant": float(kept), "rejected": why})
+        ok = [c for c, i in zip(combos, info) if not i["rejected"]]
+        top = max(ok, key=lambda c: c.score) if ok else None
+        rounds.append({"tried": info, "added": top.key[-1] if top else None})
+        if top is None:
             break
         top.cov = covariance(top.train)
         selected.append(top.key[-1])
         current = top
-    if current is not None and current.cov is None:
+    dropped: list[dict] = []
+    if current is not None:
+        current, selected, dropped = _prune(ev_t, ev_h, base_h, current, selected, bar)
+    if current is not None:
         current.cov = covariance(current.train)
+        _plausibility(p, lib, current)
     bar.close()
     timing["total_s"] = time.perf_counter() - t_start
-    d = Diagnosis(p, lib, ev_t, ev_h, base_t, base_h, singles, ranking, selected, current, rounds, timing)
+    d = Diagnosis(p, lib, ev_t, ev_h, base_t, base_h, singles, ranking, selected, current, rounds, timing,
+                  gap_before, design, dropped)
     _warnings(d)
     return d
+
+
+def _design_notes(train: Dataset, holdout: Dataset) -> list[str]:
+    notes = []
+    if train.sweeps and not holdout.sweeps:
+        notes.append("the training data hold a sweep, the held-out data none: quasi-static effects cannot be "
+                     "scored on held-out data (the sweep channel is judged on the training data only)")
+    if train.impulses and not holdout.impulses:
+        notes.append("the training data hold impulse runs, the held-out data none: dynamic effects cannot be "
+                     "scored on held-out data (the impulse channel is judged on the training data only)")
+    return notes
+
+
+def _plausibility(p: CornerParams, lib: dict[str, Spec], f: Fit) -> None:
+    """Flag fitted parameters outside the ranges their candidate declares plausible."""
+    pr, x = f.train.problem, f.train.x
+    f.implausible = []
+    for s in pr.specs:
+        rng = lib[s.name].plausible(p) if s.name in lib else {}
+        for par, (lo, hi) in rng.items():
+            nm = f"{s.name}.{par}"
+            if nm in pr.names:
+                v = float(x[pr.names.index(nm)])
+                if not lo <= v <= hi:
+                    f.implausible.append(f"implausible: {nm} = {v:.4g} outside the plausible range "
+                                         f"[{lo:.4g}, {hi:.4g}]")
+    for w in f.implausible:
+        if w not in f.warnings:
+            f.warnings.append(w)
+
+
+PRUNE_SIGMA = 2.0   #: a size parameter within this many sigma of its null drops out
+
+
+def _prune(ev_t: Evaluator, ev_h: Evaluator, base_h: FitState, current: Fit, selected: list[str], bar,
+           rounds: int = 2) -> tuple[Fit | None, list[str], list[dict]]:
+    """Parameters of the selection that are zero (at their null) within ``PRUNE_SIGMA`` sigma
+    drop out: fixed at the null, the rest re-fitted and re-scored against the nominal model. An
+    effect whose size parameters all drop out leaves the selection (at its null it changes
+    nothing). Shape parameters (``shape_parameters``) only go with their effect."""
+    import dataclasses
+    dropped: list[dict] = []
+    current = dataclasses.replace(current, train=dataclasses.replace(current.train), warnings=list(current.warnings))
+    for _ in range(rounds):
+        st, pr = current.train, current.train.problem
+        cov = covariance(st)
+        fix: list[int] = []
+        for sp in pr.specs:
+            idx = [pr.names.index(f"{sp.name}.{k}") for k in sp.params]
+            size = [i for i in idx if pr.names[i].split(".", 1)[1] not in sp.shape and st.free[i]]
+            small = []
+            for i in size:
+                sd = float(np.sqrt(abs(cov[i, i]))) if np.isfinite(cov[i, i]) else np.inf
+                if abs(st.x[i] - pr.null[i]) < PRUNE_SIGMA * sd:
+                    small.append(i)
+            if not small:
+                continue
+            sized = [i for i in idx if pr.names[i].split(".", 1)[1] not in sp.shape]
+            whole = len(small) == len(sized) and not [k for k in sp.events if k not in sp.shape]
+            for i in (idx if whole else small):
+                if st.free[i]:
+                    dropped.append({"parameter": pr.names[i], "value": float(st.x[i]),
+                                    "sigma": float(np.sqrt(abs(cov[i, i]))) if np.isfinite(cov[i, i]) else None,
+                                    "effect_dropped": bool(whole)})
+                    fix.append(i)
+        if not fix:
+            break
+        st.x = st.x.copy()
+        st.x[fix] = pr.null[fix]
+        st.free = st.free.copy()
+        st.free[fix] = False
+        st.done, st.lam = False, 1e-2
+        lockstep_lm(ev_t, [st], max_iter=6, progress=bar.update)
+        _holdout(ev_t, ev_h, base_h, [current], bar)
+    pr, st = current.train.problem, current.train
+    keep = []
+    for sp in pr.specs:
+        idx = [pr.names.index(f"{sp.name}.{k}") for k in sp.params if k not in sp.shape]
+        if any(st.free[i] for i in idx) or [k for k in sp.events if k not in sp.shape]:
+            keep.append(sp.name)
+    selected = [n for n in selected if n in keep]
+    return (current if selected else None), selected, dropped
 
 
 def _holdout(ev_t: Evaluator, ev_h: Evaluator, base_h: FitState, fits: list[Fit], bar,
@@ -345,12 +494,23 @@ def _holdout(ev_t: Evaluator, ev_h: Evaluator, base_h: FitState, fits: list[Fit]
     if ref.cost > ref_state.cost:
         ref = ref_state
     k_ref = reference.k if reference is not None else 0
+    shares = reference_shares(ref.blocks)
     for f, st in zip(fits, states[:-1]):
         f.holdout = st
-        k = sum(len(s.params) for s in f.train.problem.specs) + ev_h.R * sum(len(s.events) for s in f.train.problem.specs)
-        f.k = k
-        f.score, f.n_eff = bic_gain(ref.blocks, st.blocks, k - k_ref)
+        f.k = n_parameters(f, ev_h.R)
+        f.score, f.n_eff = bic_gain(ref.blocks, st.blocks, f.k - k_ref, shares)
+        f.channel_gain = channel_gains(ev_h, ref.blocks, st.blocks, shares)
+        worse = [ch for ch, g in f.channel_gain.items() if g < -THRESHOLD]
+        f.refused = (f"makes the held-out {' and '.join(worse)} channel worse "
+                     f"({', '.join(f'{f.channel_gain[c]:.0f}' for c in worse)} weighted chi-square)") if worse else None
     return ref
+
+
+def n_parameters(f: Fit, n_runs: int) -> int:
+    """Free global parameters (those fixed at their null do not count) plus event parameters."""
+    pr, st = f.train.problem, f.train
+    g = int(np.sum((pr.kind == -1) & st.free))
+    return g + n_runs * sum(len(s.events) for s in pr.specs)
 
 
 # ---------------------------------------------------------------------------------------------

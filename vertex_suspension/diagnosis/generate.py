@@ -20,6 +20,7 @@ from ..model.statics import equilibrium
 from ..sim.synthetic import Recording, Scenario, SensorModel, record, sweep_scenario
 from ..sim import injected
 from .data import Dataset, from_recording
+from ..sim.sensor_effects import is_sensor_effect, sensor_model
 
 EDGE = 0.01   #: s, rise and fall of the impulse torque
 
@@ -57,11 +58,24 @@ BENCH_TRAIN = Protocol(sweep_cycles=5.0, impulse_angles_deg=(-2.0, 4.0, 9.5, 15.
 BENCH_HOLDOUT = Protocol(sweep_cycles=2.0, sweep_period=50.0, impulse_angles_deg=(1.0, 12.0, 25.0))
 
 
-def rover(p: CornerParams, effect: tuple[str, Mapping[str, float]] | None, load_cell: bool,
-          plugins: Sequence[Any] = ()) -> CornerModel:
-    """The simulated rover's corner: the nominal model plus the injected effect (if any)."""
+Effects = "tuple[str, Mapping[str, float]] | Sequence[tuple[str, Mapping[str, float]]] | None"
+
+
+def effect_list(effect) -> list[tuple[str, dict]]:
+    """One effect ``(name, params)``, a list of them, or None, as a list."""
+    if effect is None:
+        return []
+    if isinstance(effect, tuple) and len(effect) == 2 and isinstance(effect[0], str):
+        return [(effect[0], dict(effect[1] or {}))]
+    return [(str(n), dict(v or {})) for n, v in effect]
+
+
+def rover(p: CornerParams, effect, load_cell: bool, plugins: Sequence[Any] = ()) -> CornerModel:
+    """The simulated rover's corner: the nominal model plus the injected effects (one
+    ``(name, params)``, a list of them, or None); sensor and timing errors are not part of the
+    corner (they act in the recording: :func:`generate`)."""
     pc = p.replace(load_cell=load_cell)
-    extra = [injected.make(effect[0], effect[1], pc)] if effect else []
+    extra = [injected.make(n, v, pc) for n, v in effect_list(effect) if not is_sensor_effect(n)]
     extra += [cls(pc, **kw) for cls, kw in plugins]
     return CornerModel(pc, extra=extra)
 
@@ -110,13 +124,15 @@ def _member(traj: Trajectory, i: int) -> Trajectory:
                       traj.tau[:, i])
 
 
-def generate(p: CornerParams, effect: tuple[str, Mapping[str, float]] | None, protocol: Protocol,
+def generate(p: CornerParams, effect, protocol: Protocol,
              seed: int, sensors: SensorModel = SensorModel(), plugins: Sequence[Any] = (),
              recordings: list | None = None) -> Dataset:
-    """SYNTHETIC data of one protocol. ``effect`` = (injected effect name, parameters) or None.
+    """SYNTHETIC data of one protocol. ``effect`` = (injected effect name, parameters), a list of
+    them, or None; sensor and timing errors (:mod:`sensor_effects`) go into ``sensors``.
     The returned data carry no label of the effect; ``recordings`` (if a list) receives the raw
     :class:`Recording` objects (for writing bags)."""
     rng = np.random.default_rng(seed)
+    sensors = sensor_model(effect_list(effect), sensors)
     out = Dataset()
     if protocol.sweep_cycles > 0:
         m_lc = rover(p, effect, True, plugins)

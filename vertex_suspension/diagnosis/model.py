@@ -50,6 +50,8 @@ class Spec:
     description: str = ""
     units: dict[str, str] = field(default_factory=dict)
     plugin: bool = False
+    sensor: bool = False          #: a sensor / timing error (maps the measurements, no force)
+    shape: tuple[str, ...] = ()   #: shape parameters (not sizes: they do not drop out alone)
 
     @staticmethod
     def of(name: str, cls: type, plugin: bool = False) -> "Spec":
@@ -58,7 +60,19 @@ class Spec:
         return Spec(name, cls, {k: v for k, v in allp.items() if k not in ev},
                     {k: allp[k] for k in ev}, bool(getattr(cls, "needs_onset", False)),
                     str(getattr(cls, "effect", "") or name), str(getattr(cls, "description", "") or cls.__doc__ or ""),
-                    dict(getattr(cls, "units", {}) or {}), plugin)
+                    dict(getattr(cls, "units", {}) or {}), plugin, bool(getattr(cls, "sensor", False)),
+                    tuple(getattr(cls, "shape_parameters", ()) or ()))
+
+    def plausible(self, p: CornerParams) -> dict[str, tuple[float, float]]:
+        """The physically plausible range of each parameter the candidate declares (class
+        attribute ``plausible``: a dict ``{name: (lo, hi)}`` or a callable of the corner's
+        parameters returning one); parameters it does not declare are not checked."""
+        pl = getattr(self.cls, "plausible", None)
+        if pl is None:
+            return {}
+        if callable(pl):
+            pl = pl(p)
+        return {str(k): (float(v[0]), float(v[1])) for k, v in dict(pl).items()}
 
 
 #: per run: impulse [N m s], duration [s], onset [s], rest-angle offset [rad] (the encoder gives
@@ -186,7 +200,8 @@ def _guarded_step(f: np.ndarray, slope: np.ndarray, slope0: np.ndarray | None, m
     return np.clip(np.where(ok, f / np.where(ok, slope, 1.0), 0.0), -limit, limit)
 
 
-def _lever_balance(model: CornerModel, th: np.ndarray, om: np.ndarray, acc: np.ndarray | None):
+def _lever_balance(model: CornerModel, th: np.ndarray, om: np.ndarray, acc: np.ndarray | None,
+                   t: np.ndarray | float = 0.0):
     """q(phi): the generalized force of every element less the swingarm's inertia at (theta,
     theta_dot, theta_ddot) with the lever at angle phi, at rest relative to the swingarm."""
     g = model.geometry
@@ -195,7 +210,7 @@ def _lever_balance(model: CornerModel, th: np.ndarray, om: np.ndarray, acc: np.n
 
     def q(ph):
         _, d_th, _ = g.actuator_length(th, ph)
-        return model.generalized_force(model.snapshot_at_phi(th, ph, om, d_th * om)) - inertia
+        return model.generalized_force(model.snapshot_at_phi(th, ph, om, d_th * om, t=t)) - inertia
     return q
 
 
@@ -276,6 +291,12 @@ class Evaluator:
         return elems
 
     @staticmethod
+    def _split(elems: list) -> tuple[list, list]:
+        """Force elements and sensor maps (``sensor = True``: they change what is measured)."""
+        return ([e for e in elems if not getattr(e, "sensor", False)],
+                [e for e in elems if getattr(e, "sensor", False)])
+
+    @staticmethod
     def _solve_d(model: CornerModel, theta0: np.ndarray, d: np.ndarray, iters: int = 7,
                  slope0: np.ndarray | None = None) -> np.ndarray:
         """Actuator length at which the model rests at theta0 (guarded Newton). Where a
@@ -311,12 +332,13 @@ class Evaluator:
 
     @staticmethod
     def _newton_phi(model: CornerModel, th: np.ndarray, om: np.ndarray, phi: np.ndarray,
-                    iters: int = 7, acc: np.ndarray | None = None, slope0: np.ndarray | None = None) -> np.ndarray:
+                    iters: int = 7, acc: np.ndarray | None = None, slope0: np.ndarray | None = None,
+                    t: np.ndarray | float = 0.0) -> np.ndarray:
         """Lever angle balancing every element and the swingarm's inertia at (theta,
         theta_dot, theta_ddot), the lever at rest relative to the swingarm (d_dot =
         dd/dtheta theta_dot). Guarded Newton; where a candidate's law is flat (a dead zone)
         the nominal slope ``slope0`` moves the iterate out of it."""
-        q = _lever_balance(model, th, om, acc)
+        q = _lever_balance(model, th, om, acc, t)
         phi = np.array(phi, float)
         with np.errstate(all="ignore"):
             for _ in range(iters):
@@ -348,21 +370,33 @@ class Evaluator:
         return n
 
     def _qs(self, vals: list[dict]) -> list[np.ndarray]:
+        """Quasi-static channel. What an element sees here: ``t`` = the block's centre time [s]
+        from the sweep's first block, ``theta`` and ``theta_dot`` the block's angle and slope
+        (through the sensor maps of the candidates, if any), the lever angle that balances
+        every element, ``d_dot = dd/dtheta theta_dot`` and no external torque."""
         P = len(vals)
         elems = self._elements(self.p_lc, vals, (P, 1), None)
-        model = CornerModel(self.p_lc, extra=elems)
+        forces, sensors = self._split(elems)
+        model = CornerModel(self.p_lc, extra=forces)
         g = model.geometry
         per_item = [[] for _ in range(P)]
         for s, pre in zip(self.data.sweeps, self.sweeps):
             th = np.broadcast_to(s.theta, (P, s.n))
             om = np.broadcast_to(s.theta_dot, (P, s.n))
+            t_rel = np.broadcast_to(s.t - s.t[0], (P, s.n))
+            for e in sensors:                     # the angle at which the force sample was taken
+                th, om = e.force_sample_angle(th, om)
+            for e in sensors:                     # measured -> true angle
+                th, om = e.true_angle(th, om)
             phi = np.broadcast_to(pre["phi"], (P, s.n)).copy()
             if elems:
                 phi = self._newton_phi(model, th, om, phi, acc=np.broadcast_to(pre["acc"], (P, s.n)),
-                                       slope0=np.broadcast_to(pre["slope"], (P, s.n)))
+                                       slope0=np.broadcast_to(pre["slope"], (P, s.n)), t=t_rel)
             _, d_th, _ = g.actuator_length(th, phi)
-            k = model.snapshot_at_phi(th, phi, om, d_th * om)
-            force = -member_force(model, k, len(elems))
+            k = model.snapshot_at_phi(th, phi, om, d_th * om, t=t_rel)
+            force = -member_force(model, k, len(forces))
+            for e in sensors:                     # true -> logged force
+                force = e.measured_force(force, t_rel)
             r = (force - s.force) / s.sigma
             for b in range(P):
                 per_item[b].append(r[b])
@@ -391,13 +425,19 @@ class Evaluator:
         th0 = th0 + nuis[:, 3]
         onset = nuis[:, 2]
         elems = self._elements(pc, vals, (B,), onset)
-        model = CornerModel(pc, extra=elems)
+        forces, sensors = self._split(elems)
+        z = np.zeros(B)
+        for e in sensors:                         # measured -> true rest angle
+            th0, _ = e.true_angle(th0, z)
+        model = CornerModel(pc, extra=forces)
         d0 = np.array([self.runs[r]["d0"] for _, r in members])
         slope0 = np.array([self.runs[r]["slope"] for _, r in members])
         d = self._solve_d(model, th0, d0, slope0=slope0)
         mag = nuis[:, 0] / nuis[:, 1]
         inputs = Inputs(lambda t: (d, np.zeros_like(d)), pulse(mag, nuis[:, 1], onset))
         t_out, theta = rk4(model, inputs, th0, self.t_end, 0.01, SUBSTEPS)
+        for e in sensors:                         # true -> logged angle
+            theta = e.measured_angle(theta)
         out = []
         for b, (_, r) in enumerate(members):
             run = self.data.impulses[r]

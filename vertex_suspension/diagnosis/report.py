@@ -13,7 +13,7 @@ from .engine import THRESHOLD, Diagnosis, Fit
 from .fit import FitState
 from .model import Evaluator
 
-NO_GAP = "no significant gap"
+NO_GAP = "no significant gap"       #: the verdict's text when there is none (``verdict`` = "no_gap")
 
 
 def _clean(o: Any) -> Any:
@@ -129,12 +129,34 @@ def build(d: Diagnosis) -> dict:
                       "train": mt, "holdout": mh, "holdout_reduction": reduction(base_h, mh),
                       "score": f.score, "bic_gain_holdout": f.score, "k": f.k, "n_eff": f.n_eff,
                       "train_cost": f.train.cost, "holdout_cost": f.holdout.cost,
-                      "aicc_gain_holdout": _aicc(f, d), "warnings": f.warnings})
+                      "aicc_gain_holdout": _aicc(f, d), "warnings": f.warnings,
+                      "holdout_gain_per_channel": f.channel_gain, "refused": f.refused,
+                      "implausible": f.implausible})
+    from . import verdict as V
+    after = V.channel_tests(et, final.train.blocks, eh, final.holdout.blocks) if final else None
+    dec = V.decide(d.gap_before, after, d.selected)
+    unexplained = [ch for ch, v in dec["channels"].items() if not v["explained"]]
+    channels = {}
+    for ch, t in d.gap_before.items():
+        channels[ch] = {split: ({"before": t[split], "after": (after[ch][split] if after else t[split])}
+                                if t[split] is not None else None) for split in ("train", "holdout")}
+        channels[ch]["decision"] = dec["channels"].get(ch)
+    conf_reasons = []
+    if final:
+        conf_reasons += [w for w in final.warnings if w.startswith("implausible")]
+        conf_reasons += [w for w in final.warnings if "at its bound" in w or "ill-conditioned" in w]
+    conf_reasons += d.design if dec["verdict"] != V.NO_GAP else []
     out = {
         "synthetic_data": bool(et.data.synthetic or eh.data.synthetic),
         "data": {"train": et.data.describe(), "holdout": eh.data.describe()},
-        "verdict": NO_GAP if not d.selected else "gap explained by " + " + ".join(d.selected),
-        "significant_gap": bool(d.selected),
+        "verdict": dec["verdict"],
+        "verdict_text": V.text(dec["verdict"], d.selected, unexplained),
+        "significant_gap": bool(dec["significant_channels"]),
+        "significant_channels": dec["significant_channels"],
+        "channels": channels,
+        "design": list(d.design),
+        "confidence": {"level": "low" if conf_reasons else "high", "reasons": conf_reasons},
+        "dropped_parameters": list(d.dropped),
         "threshold_bic_gain": THRESHOLD,
         "selected": list(d.selected),
         "selection_rounds": d.rounds,
@@ -156,7 +178,35 @@ def build(d: Diagnosis) -> dict:
         "excitation_holdout": _excitation(d.base_hold if not final else final.holdout, eh),
         "timing_s": d.timing,
     }
+    if dec["verdict"] == V.UNEXPLAINED:
+        out["unexplained"] = _unexplained(d, dec, unexplained, S1t, S1h, cands)
     return _clean(out)
+
+
+def _unexplained(d: Diagnosis, dec: dict, channels: list[str], S1t, S1h, cands: list[dict]) -> dict:
+    """Where the gap that is left lies, and what share of it the best candidates remove."""
+    from . import verdict as V
+    regs = []
+    for tag, S in (("train", S1t), ("holdout", S1h)):
+        for r in where.localise(S):
+            if r["significant"] and r["channel"] in channels:
+                regs.append(dict(r, data=tag))
+    regs.sort(key=lambda r: -r["chi2_per_sample"])
+    best = []
+    for c in cands[:3]:
+        f = d.singles[c["name"]]
+        per = {}
+        for ch in channels:
+            b = V.split_channels(d.ev_hold, d.base_hold.blocks).get(ch)
+            a = V.split_channels(d.ev_hold, f.holdout.blocks).get(ch)
+            if b and a:
+                g0, g1 = V.channel_test(b)["gap"], V.channel_test(a)["gap"]
+                per[ch] = float(1.0 - g1 / g0) if g0 else 0.0
+        best.append({"candidate": c["name"], "score": c["score"], "holdout_reduction_per_channel": per,
+                     "refused": d.singles[c["name"]].refused})
+    return {"channels": channels,
+            "share_removed_by_selection": {ch: dec["channels"][ch]["reduction"] for ch in channels},
+            "best_candidates": best, "regions": regs[:30]}
 
 
 def _aicc(f: Fit, d: Diagnosis) -> float:
@@ -263,7 +313,32 @@ def markdown(rep: dict, files: list[str]) -> str:
     if rep["synthetic_data"]:
         L += ["**The data are SYNTHETIC (simulated, not measured).**", ""]
     L += [f"Training data: {rep['data']['train']}. Held-out data: {rep['data']['holdout']}.", "",
-          f"## Verdict: {rep['verdict']}", ""]
+          f"## Verdict: {rep['verdict_text']}", ""]
+    for n in rep["design"]:
+        L.append(f"- **held-out design:** {n}")
+    if rep["confidence"]["level"] == "low" and rep["verdict"] != "no_gap":
+        L.append("- **low confidence:** " + "; ".join(rep["confidence"]["reasons"]))
+    L += ["", "| channel | data | gap before / noise | significant | gap after / noise | significant after |",
+          "|---|---|---|---|---|---|"]
+    for ch, t in rep["channels"].items():
+        for split in ("train", "holdout"):
+            x = t.get(split)
+            if x is None:
+                L.append(f"| {ch} | {split} | (no data) | | | |")
+                continue
+            b, a = x["before"], x["after"]
+            L.append(f"| {ch} | {split} | {_fmt(b['gap'])} | {'yes' if b['significant'] else 'no'} | "
+                     f"{_fmt(a['gap'])} | {'yes' if a['significant'] else 'no'} |")
+    L.append("")
+    if rep.get("unexplained"):
+        ux = rep["unexplained"]
+        L += [f"Not explained in the {', '.join(ux['channels'])} channel(s). Share of the gap the selection "
+              "removes: " + ", ".join(f"{ch} {100 * v:.0f} %" for ch, v in ux["share_removed_by_selection"].items()), ""]
+        for b in ux["best_candidates"]:
+            L.append(f"- {b['candidate']} (score {_fmt(b['score'], 4)}): held-out reduction "
+                     + ", ".join(f"{ch} {100 * v:.0f} %" for ch, v in b["holdout_reduction_per_channel"].items())
+                     + (f"; refused: {b['refused']}" if b["refused"] else ""))
+        L.append("")
     b, f = rep["baseline"], rep["final"]
 
     def row(name, m):

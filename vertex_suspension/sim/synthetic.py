@@ -27,6 +27,11 @@ from ..model.params import CornerParams
 from ..model.statics import equilibrium
 
 
+#: the SensorModel fields that are sensor / timing errors (zero: none)
+SENSOR_ERROR_FIELDS = ("encoder_offset", "encoder_scale", "load_cell_offset", "load_cell_scale",
+                       "load_cell_drift", "load_cell_delay")
+
+
 @dataclass(frozen=True)
 class SensorModel:
     """Artifacts of the rover's logs (defaults documented in the README)."""
@@ -45,6 +50,14 @@ class SensorModel:
     actuator_resolution: float = 0.001 * u.IN
     actuator_lag: float = 0.05              #: s
     load_cell_noise: float = 3.0 * u.LBF    #: N
+    # sensor and timing errors (SYNTHETIC faults of the sensor path; all zero by default,
+    # see sim/sensor_effects.py): the physics is not touched, only what is logged
+    encoder_offset: float = 0.0             #: rad added to the logged angle (zero error)
+    encoder_scale: float = 0.0              #: logged angle (1 + scale) x true (gain error)
+    load_cell_offset: float = 0.0           #: N added to every load-cell sample
+    load_cell_scale: float = 0.0            #: logged force (1 + scale) x true
+    load_cell_drift: float = 0.0            #: N/s, an offset growing from the recording's start
+    load_cell_delay: float = 0.0            #: s the load cell is stamped late against the encoder
     imu_noise: float = np.radians(0.2)      #: rad
 
     @property
@@ -161,8 +174,12 @@ def record(model: CornerModel, sc: Scenario, sensors: SensorModel = SensorModel(
     truth = truth_of(model, traj)
     t = traj.t
     lsb = sensors.encoder_lsb
-    theta_q = np.round(traj.theta / lsb) * lsb
-    vel = traj.theta_dot + rng.normal(0.0, sensors.velocity_noise, t.size)
+    gain = 1.0 + sensors.encoder_scale
+
+    def enc(x):                          # what the encoder reads for a true angle x
+        return gain * x + sensors.encoder_offset
+    theta_q = np.round(enc(traj.theta) / lsb) * lsb
+    vel = gain * traj.theta_dot + rng.normal(0.0, sensors.velocity_noise, t.size)
     glitch = np.zeros(t.size, bool)
     et, eth, ev = t.copy(), theta_q, vel
     if sensors.glitches:
@@ -174,8 +191,8 @@ def record(model: CornerModel, sc: Scenario, sensors: SensorModel = SensorModel(
         th_true = np.interp(tg, t, traj.theta)
         om_true = np.interp(tg, t, traj.theta_dot)
         sign = np.where(np.abs(om_true) > 0.005, np.sign(om_true), rng.choice([-1.0, 1.0], tg.size))
-        gth = np.round((th_true + sign * rng.uniform(*sensors.glitch_size, tg.size)) / lsb) * lsb
-        gv = om_true + sign * rng.uniform(*sensors.glitch_velocity_size, tg.size)
+        gth = np.round(enc(th_true + sign * rng.uniform(*sensors.glitch_size, tg.size)) / lsb) * lsb
+        gv = gain * om_true + sign * rng.uniform(*sensors.glitch_velocity_size, tg.size)
         et = np.concatenate([t, tg])
         order = np.argsort(et, kind="stable")
         et = et[order]
@@ -196,7 +213,13 @@ def record(model: CornerModel, sc: Scenario, sensors: SensorModel = SensorModel(
     lc_t = lc_f = None
     if model.params.load_cell:
         lc_t = t[akeep]
-        lc_f = truth["see_force"][akeep] + rng.normal(0.0, sensors.load_cell_noise, lc_t.size)
+        f_true = truth["see_force"]
+        if sensors.load_cell_delay:
+            # stamped late: the value logged at t is the member force at t - delay
+            f_true = np.interp(t - sensors.load_cell_delay, t, f_true)
+        f_log = ((1.0 + sensors.load_cell_scale) * f_true + sensors.load_cell_offset
+                 + sensors.load_cell_drift * (t - t[0]))
+        lc_f = f_log[akeep] + rng.normal(0.0, sensors.load_cell_noise, lc_t.size)
     # what the drive's report is off by at each sample: the power-cycle offset plus its
     # resolution error (the lag is compensated separately, so it is not part of it)
     truth["actuator_offset"] = np.round((d_lag + offset) / res) * res - d_lag
@@ -209,6 +232,7 @@ def record(model: CornerModel, sc: Scenario, sensors: SensorModel = SensorModel(
                         "glitch_period_s": sensors.glitch_period if sensors.glitches else None,
                         "dropouts": [list(x) for x in sensors.dropouts],
                         "actuator_offset_m": offset, "actuator_lag_s": sensors.actuator_lag,
-                        "actuator_resolution_m": res}}
+                        "actuator_resolution_m": res,
+                        "errors": {k: getattr(sensors, k) for k in SENSOR_ERROR_FIELDS if getattr(sensors, k)}}}
     return Recording(model.params.corner, et[keep], eth[keep], ev[keep], glitch[keep],
                      t[akeep], d_rep[akeep], dd_lag[akeep], lc_t, lc_f, truth, meta)
