@@ -286,6 +286,8 @@ def summarise(results: list[dict], effects: Sequence[str]) -> dict:
     cover: dict[str, dict] = {}
     for r in results:
         for n, c in (r.get("sigma") or {}).items():
+            if not c["selected"]:              # a sigma the diagnosis reports: its selection's
+                continue
             x = cover.setdefault(n, {"trials": 0, "covered": 0})
             x["trials"] += 1
             x["covered"] += int(c["covered"])
@@ -317,7 +319,8 @@ def summarise(results: list[dict], effects: Sequence[str]) -> dict:
         "where_accuracy": (sum(w["hit"] for w in wh) / len(wh)) if wh else None,
         "where_scored_effects": len(wh),
         "sigma_coverage": cover,
-        "sigma_coverage_rule": f"|fitted - truth| <= {SIGMA_COVER:g} sigma, effects with an exact counterpart only",
+        "sigma_coverage_rule": f"|fitted - truth| <= {SIGMA_COVER:g} sigma; selected effects with an exact "
+                               "counterpart only (sensor errors, payload share, caster-bar wheel point)",
         "confusion": conf,
         "confusion_labels": labels,
         "detectability_threshold": {"baseline_holdout_gap_min": DETECTABLE_GAP,

@@ -326,7 +326,8 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
             rounds.append({"stopped": "the remaining held-out gap is within the noise",
                            "gap": _gap(current.holdout.blocks)})
             break
-        cands = [n for n in ranking if n not in selected and singles[n].score > 0 and not singles[n].refused][:4]
+        rest = [n for n in ranking if n not in selected and not singles[n].refused]
+        cands = _rescreen(ev_t, current, rest)[:4]
         if not cands:
             break
         combos = []
@@ -384,6 +385,41 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
                   gap_before, design, dropped)
     _warnings(d)
     return d
+
+
+def _rescreen(ev: Evaluator, current: Fit, names: list[str]) -> list[str]:
+    """The remaining candidates ordered by how much of the *current* selection's training
+    residual each removes in a bounded linear fit (one batched Jacobian at the current fit):
+    the next effect is sought in what is left, not in the nominal model's residual, where a
+    second effect's single fit is masked by the first."""
+    if not names:
+        return []
+    from scipy.optimize import lsq_linear
+    key = list(current.key) + names
+    union = ev.problem(key)
+    x = union.null.copy()
+    cur = current.train
+    for i, nm in enumerate(cur.problem.names):
+        if nm in union.names:
+            x[union.names.index(nm)] = cur.x[i]
+    mine = np.array([nm.split(".", 1)[0] in current.key and not nm.startswith("run") for nm in union.names])
+    free = ~mine
+    st = FitState(union, x, free)
+    (blocks0, J), = eval_with_jacobian(ev, [st], [x], [True])
+    r0 = np.concatenate(blocks0)
+    c0 = float(np.dot(r0, r0))
+    gains = {}
+    for n in names:
+        cols = [i for i, nm in enumerate(union.names) if nm.startswith(n + ".") or nm.startswith("run")]
+        A = J[:, cols]
+        lo, hi = np.minimum(union.lo[cols] - x[cols], -1e-12), np.maximum(union.hi[cols] - x[cols], 1e-12)
+        sc = np.maximum(np.linalg.norm(A, axis=0), 1e-12)
+        if not np.all(np.isfinite(A)):
+            gains[n] = -np.inf
+            continue
+        sol = lsq_linear(A / sc, -r0, bounds=(lo * sc, hi * sc), method="bvls", max_iter=200)
+        gains[n] = c0 - 2.0 * float(sol.cost)
+    return sorted(names, key=lambda n: -gains[n])
 
 
 def _design_notes(train: Dataset, holdout: Dataset) -> list[str]:
