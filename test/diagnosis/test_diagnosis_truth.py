@@ -241,3 +241,44 @@ def test_where_signature_and_truth_counterparts(fr):
     share = B.truth_values(fr, "mass", {"payload": 50.0, "x": 0.3, "y": 0.3})["mass.delta_share"]
     assert 0.0 < share < 50.0 / fr.rover.sprung_mass
     assert B.truth_values(fr, "damping", {"c_up": 1.0}) == {}
+
+
+class PivotSpring(ForceElement):
+    """A torsion spring at the pivot: an effect written outside the library."""
+    name = "pivot_spring"
+    parameters = {"k": (0.0, -5000.0, 20000.0)}
+
+    def __init__(self, corner_params, k=0.0):
+        self.k = k
+
+    def generalized_force(self, s):
+        return -self.k * (s.theta - np.radians(10.0))
+
+
+def test_a_gap_no_candidate_describes_is_reported_unexplained(fr):
+    """The rover carries a pivot spring; the diagnosis may only try damping (which a sweep
+    barely sees). Sweep channel only, to stay fast."""
+    from vertex_suspension.diagnosis import report
+    hold = G.Protocol(sweep_period=20.0, impulse_angles_deg=())
+    tr = G.generate(fr, None, SWEEP, seed=31, plugins=[(PivotSpring, {"k": 2500.0})])
+    ho = G.generate(fr, None, hold, seed=32, plugins=[(PivotSpring, {"k": 2500.0})])
+    d = diagnose(fr, tr, ho, effects=["damping"], progress=False)
+    rep = report.build(d)
+    assert rep["verdict"] == "unexplained" and rep["significant_gap"]
+    assert rep["verdict_text"].startswith("significant gap, not explained")
+    assert rep["channels"]["sweep"]["holdout"]["before"]["significant"]
+    ux = rep["unexplained"]
+    assert ux["channels"] == ["sweep"] and ux["regions"]
+    assert ux["share_removed_by_selection"]["sweep"] < 0.5
+    assert ux["best_candidates"][0]["candidate"] == "damping"
+
+
+def test_blindtest_command_checks_its_combination_options():
+    from vertex_suspension.diagnosis.cli import cmd_blindtest
+    from vertex_suspension.model.params import ConfigError
+    with pytest.raises(ConfigError, match="--combos"):
+        cmd_blindtest(1, 0, "unused", combos=4, progress=False)
+    with pytest.raises(ConfigError, match="--inject"):
+        cmd_blindtest(1, 0, "unused", inject="mass,bogus", progress=False)
+    with pytest.raises(ConfigError, match="--combos"):
+        cmd_blindtest(1, 0, "unused", inject="mass", combos=2, progress=False)
