@@ -141,6 +141,11 @@ def test_three_verdicts_and_an_unscored_channel():
     dec = V.decide(before, left, ["spring"])
     assert dec["verdict"] == V.UNEXPLAINED and dec["channels"]["sweep"]["reduction"] == pytest.approx(1 - 2.0 / 3.1)
     assert V.decide(before, None, [])["verdict"] == V.UNEXPLAINED          # significant, nothing selected
+    big = {"sweep": {"train": _t(20.0, True), "holdout": _t(20.0, True)}}
+    most = {"sweep": {"train": _t(0.8, True), "holdout": _t(0.9, True)}}   # 95 % removed, a little left
+    assert V.decide(big, most, ["mass"])["verdict"] == V.EXPLAINED
+    assert V.decide(big, {"sweep": {"train": _t(5.0, True), "holdout": _t(5.0, True)}}, ["mass"])["verdict"] \
+        == V.UNEXPLAINED
     # no held-out sweep: judged on the training sweep, and said so
     tr_only = {"sweep": {"train": _t(3.0, True), "holdout": None}}
     dec = V.decide(tr_only, {"sweep": {"train": _t(1.5, True), "holdout": None}}, ["mass"])

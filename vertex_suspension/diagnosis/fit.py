@@ -209,21 +209,32 @@ def independent_share(r: np.ndarray) -> float:
 
 
 def covariance(st: FitState) -> np.ndarray:
-    """Parameter covariance from the Jacobian, inflated by the residual variance and its
-    correlation (fewer effectively independent samples)."""
+    """Parameter covariance from the Jacobian: a block-wise sandwich
+    ``A^-1 (sum_b s2_b / f_b J_b' J_b) A^-1`` with ``A = J'J``, where each block's residual
+    variance ``s2_b`` (at least 1: the noise) and its share of effectively independent samples
+    ``f_b`` inflate only that block's information. A strongly correlated misfit left in one
+    block (a sweep's) then widens the sigma of the parameters that block determines, instead
+    of being averaged away with the other blocks' shares (as a single factor, the mean share,
+    did before: a payload share came out 3 sigma from the truth)."""
     n = st.problem.lo.size
     cov = np.full((n, n), np.nan)
     F = np.nonzero(st.free)[0]
     if st.J is None or F.size == 0:
         return cov
-    r = st.r
-    m = r.size
     J = st.J[:, F]
-    f = np.mean([independent_share(b) for b in st.blocks])
-    s2 = max(float(np.dot(r, r)) / max(m - F.size, 1), 1.0) / f
     try:
-        c = np.linalg.pinv(J.T @ J) * s2
+        Ainv = np.linalg.pinv(J.T @ J)
     except np.linalg.LinAlgError:
         return cov
-    cov[np.ix_(F, F)] = c
+    B = np.zeros((F.size, F.size))
+    i = 0
+    for b in st.blocks:
+        m = b.size
+        if m == 0:
+            continue
+        Jb = J[i:i + m]
+        i += m
+        s2 = max(float(np.dot(b, b)) / max(m - F.size / max(len(st.blocks), 1), 1.0), 1.0)
+        B += (s2 / independent_share(b)) * (Jb.T @ Jb)
+    cov[np.ix_(F, F)] = Ainv @ B @ Ainv
     return cov

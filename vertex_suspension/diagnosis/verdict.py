@@ -15,8 +15,9 @@ Verdicts (``report.json`` ``verdict``):
 
 * ``no_gap`` - no channel has a significant gap on the training or the held-out data;
 * ``explained`` - effects were selected, and every channel that had a significant gap has none
-  left with them (on the held-out data where they hold the channel, otherwise on the training
-  data, which is then said);
+  left with them - not significant, at most ``EXPLAINED_GAP`` noise units, or reduced by at
+  least ``EXPLAINED_SHARE`` - on the held-out data where they hold the channel, otherwise on
+  the training data, which is then said;
 * ``unexplained`` - a significant gap remains in some channel (or nothing was selected): the
   report says where (channels, regions) and what share the best candidates remove.
 """
@@ -32,7 +33,8 @@ from .fit import independent_share
 CHANNELS = ("sweep", "impulse")
 ALPHA = 0.01
 MIN_GAP = 0.3               #: noise units: smaller gaps are not called significant
-EXPLAINED_GAP = 0.5         #: a remaining gap this small counts as explained if halved
+EXPLAINED_GAP = 0.5         #: noise units: a remaining gap this small counts as explained
+EXPLAINED_SHARE = 0.9       #: ... and so does one of which the selection removed this share
 NO_GAP, EXPLAINED, UNEXPLAINED = "no_gap", "explained", "unexplained"
 
 
@@ -98,8 +100,8 @@ def decide(before: dict, after: dict | None, selected: Sequence[str]) -> dict:
         if at is None:
             ok = False
         else:
-            ok = (not at["significant"]) or (at["gap"] is not None and at["gap"] <= EXPLAINED_GAP
-                                               and red is not None and red >= 0.5)
+            ok = (not at["significant"]) or (at["gap"] is not None and at["gap"] <= EXPLAINED_GAP) \
+                or (red is not None and red >= EXPLAINED_SHARE)
         per[ch] = {"scored_on": split, "gap_before": bt["gap"], "gap_after": at["gap"] if at else bt["gap"],
                    "reduction": red if red is not None else 0.0, "explained": bool(ok),
                    "note": None if split == "holdout" else
