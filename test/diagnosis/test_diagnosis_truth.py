@@ -14,7 +14,7 @@ from vertex_suspension.diagnosis import generate as G
 from vertex_suspension.diagnosis import verdict as V
 from vertex_suspension.diagnosis.data import Dataset, SweepData, hold_out_sweep_tail
 from vertex_suspension.diagnosis.engine import (Fit, _plausibility, _prune, bic_gain, diagnose, library,
-                                                reference_shares)
+                                                reference_shares, worse_channels)
 from vertex_suspension.diagnosis.fit import FitState, lockstep_lm
 from vertex_suspension.diagnosis.model import Evaluator
 from vertex_suspension.model.elements import ForceElement
@@ -177,6 +177,14 @@ def test_score_is_monotone_in_the_held_out_fit():
     worse = [rng.normal(size=t.size) * 1.2, rng.normal(size=300)]                             # white, larger
     sh = reference_shares(ref)
     assert bic_gain(ref, good, 1, sh)[0] > bic_gain(ref, worse, 1, sh)[0]
+
+
+def test_an_explanation_that_worsens_a_held_out_channel_is_refused():
+    # a sweep explained, the impulse runs made clearly worse: refused for the impulse channel
+    assert worse_channels({"sweep": 5000.0, "impulse": -400.0}, {"sweep": 6000.0, "impulse": 900.0}) == ["impulse"]
+    # a small change, within what the re-fitted excitations move a misfitting reference
+    assert worse_channels({"sweep": 5000.0, "impulse": -53.0}, {"sweep": 6000.0, "impulse": 40000.0}) == []
+    assert worse_channels({"impulse": -20.0}, {"impulse": 100.0}) == []
 
 
 def test_implausible_parameters_are_flagged(fr):

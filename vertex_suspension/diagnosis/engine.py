@@ -35,6 +35,8 @@ from .model import Evaluator, Problem, Spec
 THRESHOLD = 25.0          #: held-out BIC gain that counts as a significant improvement
 MIN_SHARE = 0.25          #: an added effect must remove this share of the remaining held-out misfit
 MAX_SELECTED = 3
+WORSE_SHARE = 0.05        #: a held-out channel is made worse when its weighted chi-square rises by
+                          #: more than THRESHOLD and by more than this share of the reference's
 REMAINING_GAP = 0.5       #: no further effect is sought once the held-out gap is below this
 ROUGH_STARTS = 1          #: random starts (besides the grid's, for candidates that declare
                           #: ``rough = True``)
@@ -536,10 +538,17 @@ def _holdout(ev_t: Evaluator, ev_h: Evaluator, base_h: FitState, fits: list[Fit]
         f.k = n_parameters(f, ev_h.R)
         f.score, f.n_eff = bic_gain(ref.blocks, st.blocks, f.k - k_ref, shares)
         f.channel_gain = channel_gains(ev_h, ref.blocks, st.blocks, shares)
-        worse = [ch for ch, g in f.channel_gain.items() if g < -THRESHOLD]
+        ref_chi2 = channel_gains(ev_h, ref.blocks, [np.zeros_like(b) for b in ref.blocks], shares)
+        worse = worse_channels(f.channel_gain, ref_chi2)
         f.refused = (f"makes the held-out {' and '.join(worse)} channel worse "
                      f"({', '.join(f'{f.channel_gain[c]:.0f}' for c in worse)} weighted chi-square)") if worse else None
     return ref
+
+
+def worse_channels(gain: dict[str, float], ref_chi2: dict[str, float]) -> list[str]:
+    """The held-out channels a candidate makes worse: its weighted chi-square gain there is
+    below -THRESHOLD and below -WORSE_SHARE of the reference's weighted chi-square."""
+    return [ch for ch, g in gain.items() if g < -THRESHOLD and g < -WORSE_SHARE * ref_chi2.get(ch, 0.0)]
 
 
 def n_parameters(f: Fit, n_runs: int) -> int:

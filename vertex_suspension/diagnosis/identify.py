@@ -62,7 +62,13 @@ def as_built_values(d: Diagnosis, raw: dict) -> tuple[dict[str, dict[str, Any]],
     rov, sea, go = raw["Rover"], raw["Prismatic_SEA"], raw["Gravity_Offset_Spring"]
     for name, v in vals.items():
         eff = d.lib[name].effect
-        if name.startswith("plugin:"):
+        if name not in d.selected:            # dropped within 2 sigma: at its null
+            continue
+        if d.lib[name].sensor:
+            val = ", ".join(f"{k} = {x:.4g} {d.lib[name].units.get(k, '')}".rstrip() for k, x in v.items())
+            notes.append(f"{name} ({val}): a sensor or timing error, not a model parameter - "
+                         "recalibrate the sensor or its time stamps; the configuration is not changed for it")
+        elif name.startswith("plugin:"):
             notes.append(f"{name}: a plugin effect has no configuration key")
         elif eff in NOT_IN_CONFIG:
             notes.append(NOT_IN_CONFIG[eff])

@@ -95,6 +95,12 @@ def equivalents(d: Diagnosis, f: Fit) -> dict:
                                       d.params.go.k_lower * v["f_lower"] / u.LBF_PER_IN]
         out["go_preload_in"] = (d.params.go.preload + v["d_preload"]) / u.IN
         out["go_rate_changeover_in"] = (d.params.go.rate_changeover + v["d_rings"]) / u.IN
+    if "encoder_offset" in vals:
+        out["encoder_offset_deg"] = float(np.degrees(vals["encoder_offset"]["offset"]))
+    if "load_cell_offset" in vals:
+        out["load_cell_offset_lbf"] = vals["load_cell_offset"]["offset"] / u.LBF
+    if "load_cell_drift" in vals:
+        out["load_cell_drift_lbf_per_s"] = vals["load_cell_drift"]["rate"] / u.LBF
     if "friction" in vals:
         rad = r.pivot_friction_radius
         out["extra_friction_at_radius_lbf"] = [vals["friction"]["torque_up"] / rad / u.LBF,
