@@ -4,6 +4,7 @@ from __future__ import annotations
 import copy
 import math
 
+import numpy as np
 import pytest
 import yaml
 
@@ -104,3 +105,18 @@ def test_crossover_rings_beyond_reach(raw):
 def test_frozen(fr):
     with pytest.raises(Exception):
         fr.rover.swingarm_length = 1.0  # type: ignore[misc]
+
+
+def test_eq_3_20_both_ways(fr, rng):
+    """Eq. 3.20 solved for x_c and for the ring distance are inverses, over arrays of settings,
+    and the damper's own crossover deflection is the first at its settings."""
+    from vertex_suspension.model.params import crossover_deflection, rate_changeover_for
+    go = fr.go
+    assert crossover_deflection(go, go.k_upper, go.k_lower, go.preload, go.rate_changeover) == go.crossover_deflection
+    k1, k2 = rng.uniform(100, 500, (2, 50)) * u.LBF_PER_IN
+    xp, ring = rng.uniform(0, 6, (2, 50)) * u.IN
+    xc = crossover_deflection(go, k1, k2, xp, ring)
+    np.testing.assert_allclose(rate_changeover_for(go, k1, k2, xp, xc), ring, rtol=1e-12, atol=1e-15)
+    # x_c grows with the preload and shrinks as the rings move down the thread
+    assert np.all(crossover_deflection(go, k1, k2, xp + 0.01, ring) > xc)
+    assert np.all(crossover_deflection(go, k1, k2, xp, ring + 0.01) < xc)

@@ -157,19 +157,43 @@ class GOParams:
 
     @property
     def crossover_deflection(self) -> float:
-        """Damper deflection at which the slider meets the crossover rings (eq. 3.20, errata 2).
-
-        ``zero_line + L_upper - stickout + x_p k_eq / k_2 - x_c k_eq / k_1 - d_CRs = 0`` solved
-        for x_c. With the validation settings it is 9.3125 in.
-        """
-        s = (self.preload_zero_line + self.spring_lengths[0] - self.connector_stickout
-             + self.preload * self.k_eq / self.k_lower - self.rate_changeover)
-        return s * self.k_upper / self.k_eq
+        """Damper deflection at which the slider meets the crossover rings (eq. 3.20, errata 2):
+        :func:`crossover_deflection` of this damper's settings. With the validation settings it
+        is 9.3125 in."""
+        return float(crossover_deflection(self, self.k_upper, self.k_lower, self.preload, self.rate_changeover))
 
     @property
     def crossover_force(self) -> float:
         """Force at crossover, k_eq (x_p + x_c) (errata 1) [N]."""
         return self.k_eq * (self.preload + self.crossover_deflection)
+
+
+def _eq_3_20_slider(go: GOParams, k_upper: Any, k_lower: Any, preload: Any) -> tuple[Any, Any]:
+    """The terms of eq. 3.20 that do not involve the rings or the crossover: (zero line + upper
+    spring length - stick-out + x_p k_eq / k_2, k_eq) [m, N/m]."""
+    keq = 1.0 / (1.0 / k_upper + 1.0 / k_lower)
+    return (go.preload_zero_line + go.spring_lengths[0] - go.connector_stickout
+            + preload * keq / k_lower), keq
+
+
+def crossover_deflection(go: GOParams, k_upper: Any, k_lower: Any, preload: Any, rate_changeover: Any) -> Any:
+    """Eq. 3.20 (errata 2) solved for the crossover deflection x_c [m].
+
+    ``zero_line + L_upper - stickout + x_p k_eq / k_2 - x_c k_eq / k_1 - d_CRs = 0``, with the
+    fixed lengths of ``go`` (zero line, upper spring length, stick-out) and the settings
+    ``k_upper`` (k_1), ``k_lower`` (k_2), ``preload`` (x_p) and ``rate_changeover`` (the ring
+    distance d_CRs) as floats or broadcastable arrays, SI. The one home of eq. 3.20:
+    :attr:`GOParams.crossover_deflection` and the tools call it.
+    """
+    s, keq = _eq_3_20_slider(go, k_upper, k_lower, preload)
+    return (s - rate_changeover) * k_upper / keq
+
+
+def rate_changeover_for(go: GOParams, k_upper: Any, k_lower: Any, preload: Any, crossover: Any) -> Any:
+    """Eq. 3.20 (errata 2) solved for the crossover ring distance d_CRs [m] that gives the
+    crossover deflection ``crossover`` (x_c); the inverse of :func:`crossover_deflection`."""
+    s, keq = _eq_3_20_slider(go, k_upper, k_lower, preload)
+    return s - crossover * keq / k_upper
 
 
 @dataclass(frozen=True)
