@@ -408,11 +408,6 @@ def update_states(sigmas_f, x, P, Wm, Wc, m, z, R, gate_thr, freeze_thr, frozen,
                   c_redraw)
 
 
-def pack_size(n: int, m: int) -> int:
-    """Length of :func:`step_corner`'s ``pack``."""
-    return 2 * n + 2 * n * n + n * m + m + 2 * m * m
-
-
 @fast._jit()
 def step_corner(x, P, Wm, Wc, scale_sq, c_redraw, pv, t0, dt, boost, max_substep, qpar, buf, lo, hi, lag,
                 m, z, R, gate_thr, freeze_thr, frozen, freeze_idx):

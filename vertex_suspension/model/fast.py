@@ -489,14 +489,6 @@ def sample_torque(torque: Callable[[float], float] | float, times: Array) -> Arr
     return np.full(times.size, float(torque))
 
 
-def sample_inputs(inputs: Inputs, t_end: float, dt_out: float = 0.01,
-                  substeps: int = 10) -> tuple[Array, Array, Array]:
-    """(d, d_dot, tau) on the half-step grid from a dynamics.Inputs."""
-    times = half_step_times(t_end, dt_out, substeps)
-    d, dd = sample_actuator(inputs.actuator, times)
-    return d, dd, sample_torque(inputs.wheel_torque, times)
-
-
 def _grid_inputs(actuator: Any, torque: Any, t_end: float, dt_out: float, substeps: int
                  ) -> tuple[Array, Array, Array]:
     """(d, d_dot, tau) on the half-step grid from callables, constants or ready arrays."""

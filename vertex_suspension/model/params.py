@@ -530,7 +530,3 @@ def load_config(path: str | Path | None = None) -> VertexConfig:
         raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
     return parse_config(raw, source=str(p))
 
-
-def default_corner(name: str = "fr", path: str | Path | None = None) -> CornerParams:
-    """One corner of the (default) configuration."""
-    return load_config(path).corner(name)
