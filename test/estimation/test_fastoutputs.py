@@ -68,10 +68,8 @@ def test_vehicle_estimator_fast_and_reference_paths_agree(config):
         recs[c] = record(m, impulse_scenario(m, theta_deg=12.0, magnitude=3000.0 if c == "fr" else 0.0,
                                              t0=0.5, t_end=1.5), SensorModel(glitches=False), seed=i)
     outs = []
-    for fast_on in (True, False):
-        ve = VehicleEstimator(config)
-        for p in ve.pipelines.values():
-            p.estimator.fast_outputs = fast_on
+    for name in ("numba", "numpy"):
+        ve = VehicleEstimator(config, backend=name)
         frames = []
         for k in range(recs["fr"].encoder_t.size):
             st = 10**18 + int(round(recs["fr"].encoder_t[k] * 1e9))

@@ -16,11 +16,12 @@ from filterpy.kalman import MerweScaledSigmaPoints
 
 from vertex_suspension.model.dynamics import CornerModel
 from vertex_suspension.estimation import fastukf as fk
-from vertex_suspension.estimation.corner import CornerEstimator, EstimatorSettings
-from vertex_suspension.estimation.margins import MarginSettings
+from vertex_suspension.estimation import frames
+from vertex_suspension.estimation.corner import CornerEstimator, EstimatorSettings, NumpyCorner
+from vertex_suspension.estimation.margins import MarginSettings, margin_limits
 from vertex_suspension.estimation.pipeline import CornerPipeline, PipelineSettings
 from vertex_suspension.estimation.ukf import UnscentedFilter
-from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator, _corner_reference
+from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator
 from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record, sweep_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -80,10 +81,9 @@ def test_sigma_points_equal_filterpys_and_report_bad_covariances(rng):
 
 
 def _filters(n, fx, x0, P0, Q, **kw):
-    fast = UnscentedFilter(n, fx, x0, P0, Q, **kw)
-    ref = UnscentedFilter(n, fx, x0, P0, Q, **kw)
-    ref.compiled = False
-    assert fast.compiled
+    fast = UnscentedFilter(n, fx, x0, P0, Q, backend="numba", **kw)
+    ref = UnscentedFilter(n, fx, x0, P0, Q, backend="numpy", **kw)
+    assert (fast.backend, ref.backend) == ("numba", "numpy")
     return fast, ref
 
 
@@ -174,9 +174,9 @@ def _recording(config, corner, kind="impulse", seed=3, **kw):
 
 
 def _run_pipeline(model, rec, fast_on, settings=None, velocity=False):
-    pipe = CornerPipeline(model, PipelineSettings(estimator=settings) if settings else None)
-    pipe.estimator.fast_filter = fast_on
-    pipe.estimator.fast_outputs = fast_on
+    pipe = CornerPipeline(model, PipelineSettings(estimator=settings) if settings else None,
+                          backend="numba" if fast_on else "numpy")
+    assert pipe.estimator.backend.name == ("numba" if fast_on else "numpy")
     events = [(t, 0, i) for i, t in enumerate(rec.actuator_t)]
     if rec.load_cell_t is not None:
         events += [(t, 1, i) for i, t in enumerate(rec.load_cell_t)]
@@ -247,8 +247,7 @@ def test_unreachable_actuator_length_reinitialises_and_recovers(config):
     model, rec = _recording(config, "fl", glitches=False, t_end=2.0)
     counts = []
     for on in (True, False):
-        est = CornerEstimator(model)
-        est.fast_filter = est.fast_outputs = on
+        est = CornerEstimator(model, backend="numba" if on else "numpy")
         out = []
         for k in range(rec.encoder_t.size):
             d = rec.actuator_d[k] + (1.0 if k == 60 else 0.0)          # one absurd report
@@ -274,7 +273,9 @@ def test_nowcast_kernel_equals_the_reference_frames(config, corner, rng):
         est.add_actuator(rec.actuator_t[k], rec.actuator_d[k], rec.actuator_velocity[k])
         est.add_encoder(rec.encoder_t[k], rec.encoder_theta[k])
     ms = MarginSettings()
-    mset = np.array([ms.max_theta_sigma, ms.max_force_sigma, ms.max_moment_sigma])
+    mset = margin_limits(ms)
+    dest = frames.destinations(2)[1]          # corner 1 of 2
+    ref = NumpyCorner(est)
     f = est.ufilter
     x0, P0 = f.x.copy(), f.P.copy()
     nc, n_valid_differ, n_pred = 2, 0, 0
@@ -291,10 +292,8 @@ def test_nowcast_kernel_equals_the_reference_frames(config, corner, rng):
             SG[15 * nc:] = 0.0
             VALID = np.zeros(16 * nc, bool)
             ok = trial % 7 != 3
-            if compiled:
-                got = est.nowcast_into(t, ok, 1, nc, V, SG, VALID, ms.strap_tension_rating, mset)
-            else:
-                got = _corner_reference(est, t, ok, 1, nc, V, SG, VALID, ms)
+            backend = est.backend if compiled else ref
+            got = backend.nowcast_row(est.t, t, f.x, f.P, ms.strap_tension_rating, mset, ok, dest, V, SG, VALID)
             bufs.append((V, SG, VALID, got))
         (Va, Sa, Oa, ga), (Vb, Sb, Ob, gb) = bufs
         assert ga == gb                  # no prediction (a sigma point the loop cannot close) on both
@@ -312,12 +311,12 @@ def test_posterior_estimate_kernel_equals_the_reference(config, rng):
         est.add_actuator(rec.actuator_t[k], rec.actuator_d[k], rec.actuator_velocity[k])
         est.add_encoder(rec.encoder_t[k], rec.encoder_theta[k])
     a = est.estimate()
-    est.fast_outputs = False
+    compiled, est.backend = est.backend, NumpyCorner(est)
     b = est.estimate()
-    assert a.regime == b.regime
+    assert compiled.name == "numba" and a.regime == b.regime
     _agree(list(a.values.values()), list(b.values.values()), 1e-12, list(b.sigmas.values()))
     _agree(list(a.sigmas.values()), list(b.sigmas.values()), 1e-9, 1e-9 * np.abs(list(b.values.values())))
-    est.fast_outputs = True
+    est.backend = compiled
     est.ufilter.P = -np.eye(4)
     with pytest.raises(np.linalg.LinAlgError):
         est.estimate()
@@ -331,10 +330,7 @@ def test_vehicle_estimator_compiled_and_reference_paths_agree(config):
                           glitches=False)[1] for i, c in enumerate(names)}
     outs = []
     for on in (True, False):
-        ve = VehicleEstimator(config)
-        ve.vehicle_geometry.compiled = on
-        for p in ve.pipelines.values():
-            p.estimator.fast_filter = p.estimator.fast_outputs = on
+        ve = VehicleEstimator(config, backend="numba" if on else "numpy")
         frames = []
         for k in range(recs["fr"].encoder_t.size):
             st = 10**18 + int(round(recs["fr"].encoder_t[k] * 1e9))
@@ -363,12 +359,14 @@ class Block(importlib.abc.MetaPathFinder):
             raise ImportError("numba blocked for this test")
 sys.meta_path.insert(0, Block())
 import numpy as np
-from vertex_suspension.estimation import ukf, glitch, vehicle
+from vertex_suspension.estimation import backend, glitch
 from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator
 from vertex_suspension.model.params import load_config
 from vertex_suspension.model.kinematics import Geometry
-assert not ukf.COMPILED and glitch._push_nb is None and not vehicle._COMPILED
+assert backend.choose() == "numpy" and glitch._push_nb is None
 ve = VehicleEstimator(load_config())
+assert ve.vehicle_geometry.backend == "numpy"
+assert all(p.estimator.backend.name == p.estimator.ufilter.backend == "numpy" for p in ve.pipelines.values())
 names = list(ve.corner_names)
 d = float(Geometry.from_params(ve.config.corner("fr")).actuator_length(0.26, 0.0)[0])
 for k in range(12):

@@ -10,11 +10,11 @@ from vertex_suspension.estimation.vehicle import (ORDER, VehicleGeometry, centre
 
 @pytest.fixture(scope="module")
 def geometry(config):
-    return VehicleGeometry({c: config.corner(c) for c in ("fr", "fl", "rr", "rl")})
+    return VehicleGeometry({c: config.corner(c) for c in ("fr", "fl", "rr", "rl")}, backend="numba")
 
 
 def test_tipover_and_load_shares_equal_the_reference(config, geometry, rng):
-    assert geometry.compiled
+    assert geometry.backend == "numba"
     p0 = config.corner("fr")
     com = centre_of_mass(p0)
     lo, hi = p0.rover.swingarm_range
@@ -36,13 +36,16 @@ def test_tipover_and_load_shares_equal_the_reference(config, geometry, rng):
 
 
 def test_reference_mode_and_quaternions(config, geometry, rng):
-    ref = VehicleGeometry({c: config.corner(c) for c in ("fr", "fl", "rr", "rl")}, compiled=False)
+    ref = VehicleGeometry({c: config.corner(c) for c in ("fr", "fl", "rr", "rl")}, backend="numpy")
     thetas = {c: 0.2 for c in ORDER}
     assert ref.tipover_margin(thetas, 0.1, -0.2, 9.81, 1000.0) == pytest.approx(
         geometry.tipover_margin(thetas, 0.1, -0.2, 9.81, 1000.0), rel=1e-12)
-    for _ in range(500):
+    from scipy.spatial.transform import Rotation
+    for _ in range(500):         # against scipy's ZYX Euler angles of the normalised quaternion
         q = rng.normal(size=4) * rng.uniform(0.1, 10.0)
-        np.testing.assert_allclose(geometry.roll_pitch(*q), roll_pitch_from_quaternion(*q), rtol=1e-13, atol=1e-15)
+        _, pitch, roll = Rotation.from_quat(q / np.linalg.norm(q)).as_euler("ZYX")
+        np.testing.assert_allclose(geometry.roll_pitch(*q), (roll, pitch), rtol=1e-9, atol=1e-9)
+        assert roll_pitch_from_quaternion(*q) == geometry.roll_pitch(*q)
     for bad in ((0.0, 0.0, 0.0, 0.0), (np.nan, 0.0, 0.0, 1.0), (np.inf, 0.0, 0.0, 1.0)):
         for g in (geometry, ref):
             with pytest.raises(ValueError):

@@ -24,22 +24,17 @@ values come from the unscented transform of the state covariance.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Callable
+from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from ..model import units as u
 from ..model.dynamics import CornerModel, member_outputs
+from .backend import choose
 from .glitch import ENCODER_LSB
-from .ukf import UnscentedFilter, _chi2_ppf
-
-try:
-    from . import fastukf as _fk
-    from ..model.fastprocess import FastProcess as _FastProcess
-except ImportError:          # numba unavailable: the numpy path serves
-    _fk = None
-    _FastProcess = None
+from .margins import MarginSettings, margin_values
+from .ukf import GateRecovery, UnscentedFilter, UpdateResult, moments
 
 Array = np.ndarray
 STATE = ("theta", "theta_dot", "tau", "actuator_offset")
@@ -158,68 +153,159 @@ class ActuatorInput:
         return (1 - w) * ds[i - 1] + w * ds[i], (1 - w) * vs[i - 1] + w * vs[i]
 
 
+class CornerBackend(Protocol):
+    """The numeric steps of one corner's filter, in one implementation: :class:`NumpyCorner`
+    (the reference) or :class:`~.fastukf.NumbaCorner` (compiled), picked once per estimator by
+    :func:`corner_backend`. Every method is a function of the times, the actuator input and the
+    state it is given; the filter state it changes is the estimator's ``ufilter``."""
+
+    name: str
+
+    def predict(self, t0: float, dt: float, boost: float) -> bool:
+        """The filter's prediction from t0 by dt (process noise on tau scaled by ``boost``)."""
+
+    def encoder_step(self, t0: float, dt: float, boost: float, z: Array, R: Array, m: int,
+                     frozen: tuple[int, ...], surprise: float) -> UpdateResult | None:
+        """:meth:`predict` then the gated encoder update (the first m states; ``frozen``; the
+        offset frozen too above NIS ``surprise``; gate recovery on). None: the prediction failed."""
+
+    def load_cell_update(self, t: float, force: float) -> UpdateResult:
+        """The gated update with a load-cell force at the filter time t."""
+
+    def evaluate(self, t: float, X: Array, strap: float = math.nan) -> Array:
+        """The row (:data:`~.frames.ROW`: outputs, margins, regime) at states X (N, 4) at t."""
+
+    def predicted(self, t0: float, t: float, x: Array, P: Array) -> tuple[Array, Array] | None:
+        """(x, P) at t0 predicted to t >= t0; None where the process model fails."""
+
+    def summary(self, t: float, x: Array, P: Array, strap: float = math.nan) -> tuple[Array, Array]:
+        """Means and one-sigma values of the row over the sigma points of (x, P) at t."""
+
+    def nowcast_row(self, t0: float, t: float, x: Array, P: Array, strap: float, mset: Array, ok: bool,
+                    dest: Array, V: Array, SG: Array, VALID: Array) -> bool:
+        """:meth:`predicted` and :meth:`summary`, written into the frame buffers
+        (:func:`~.frames.write_row`); False where there is no prediction."""
+
+
+def corner_backend(estimator: "CornerEstimator", name: str | None = None) -> CornerBackend:
+    """The backend :func:`~.backend.choose` picks, where it covers the estimator's model (the
+    compiled one covers the nominal element list only)."""
+    if choose(name) == "numba":
+        from ..model.fastprocess import supports
+        if supports(estimator.model):
+            from .fastukf import NumbaCorner
+            return NumbaCorner(estimator)
+    return NumpyCorner(estimator)
+
+
+class NumpyCorner:
+    """The corner filter's steps in numpy: the reference of :class:`CornerBackend`."""
+
+    name = "numpy"
+
+    def __init__(self, estimator: "CornerEstimator"):
+        self.est = estimator
+
+    def predict(self, t0: float, dt: float, boost: float) -> bool:
+        e = self.est
+        return e.ufilter.predict(dt, Q=e.settings.process_noise(dt, boost), t0=t0)
+
+    def encoder_step(self, t0, dt, boost, z, R, m, frozen, surprise) -> UpdateResult | None:
+        if not self.predict(t0, dt, boost):
+            return None
+        return self.est.ufilter.update_states(z, R, m, frozen=frozen, freeze_above=(surprise, (3,)), recover=True)
+
+    def load_cell_update(self, t: float, force: float) -> UpdateResult:
+        e = self.est
+        return e.ufilter.update_with(np.array([force]), np.array([[e.settings.load_cell_sigma**2]]),
+                                     lambda X: self.see_force(t, X)[:, None])
+
+    def see_force(self, t: float, X: Array) -> Array:
+        """The SEE (or load-cell) member force, tension positive, at states X at t."""
+        m = self.est.model
+        d_in, v = self.est.actuator.at(t)
+        k = m.snapshot(X[:, 0], X[:, 1], d_in - X[:, 3], v)
+        return -m.element_forces(k)["member_force"]
+
+    def evaluate(self, t: float, X: Array, strap: float = math.nan) -> Array:
+        m = self.est.model
+        X = np.asarray(X, float)
+        d_in, v = self.est.actuator.at(t)
+        d = d_in - X[:, 3]
+        acc = m.acceleration(t, X[:, 0], X[:, 1], d, v, X[:, 2])
+        k = m.snapshot(X[:, 0], X[:, 1], d, v, t, X[:, 2])
+        o = member_outputs(m, k, acc)
+        with np.errstate(invalid="ignore"):
+            mg = margin_values(m, X[:, 0], X[:, 1], d, v, MarginSettings(strap_tension_rating=strap))
+        return np.column_stack([X[:, 0], X[:, 1], o["phi"], o["phi_dot"], o["see_force"], o["go_force"],
+                                o["actuator_force"], o["wheel_load"], X[:, 2], X[:, 3], mg, m.regime(k)])
+
+    def predicted(self, t0: float, t: float, x: Array, P: Array) -> tuple[Array, Array] | None:
+        if t == t0:
+            return x.copy(), P.copy()
+        e, f = self.est, self.est.ufilter
+        prop = e.process(f.points.sigma_points(x, P), t0, t)
+        if not np.all(np.isfinite(prop)):
+            return None
+        xm, Pm = moments(prop, f.Wm, f.Wc)
+        Pm = Pm + e.settings.process_noise(t - t0)
+        return xm, 0.5 * (Pm + Pm.T)
+
+    def summary(self, t: float, x: Array, P: Array, strap: float = math.nan) -> tuple[Array, Array]:
+        f = self.est.ufilter
+        out = self.evaluate(t, f.points.sigma_points(x, P), strap)
+        mean, cov = moments(out[:, :-1], f.Wm, f.Wc)
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        regime = self.evaluate(t, np.asarray(x, float)[None, :], strap)[0, -1]
+        return np.append(mean, regime), np.append(sd, 0.0)
+
+    def nowcast_row(self, t0, t, x, P, strap, mset, ok, dest, V, SG, VALID) -> bool:
+        from .frames import write_row
+        pred = self.predicted(t0, t, x, P)
+        if pred is None:
+            return False
+        mean, sd = self.summary(t, *pred, strap)
+        write_row(mean, sd, float(np.sqrt(pred[1][0, 0])), mset, ok, dest, V, SG, VALID)
+        return True
+
+
 class CornerEstimator:
-    """Filter one corner from its encoder, actuator and (optional) load-cell samples."""
+    """Filter one corner from its encoder, actuator and (optional) load-cell samples.
+
+    ``backend``: "numpy", "numba" or None (:func:`~.backend.choose`), for the filter's steps
+    and the corner's (:func:`corner_backend`)."""
 
     def __init__(self, model: CornerModel, settings: EstimatorSettings = EstimatorSettings(),
-                 process: Callable[..., Array] | None = None):
+                 backend: str | None = None):
         self.model = model
         self.settings = settings
         self.actuator = ActuatorInput(settings.actuator_lag)
         self.t: float | None = None
-        if process is None:
-            try:
-                from ..model.fastprocess import FastProcess, supports
-                process = FastProcess(self) if supports(model) else None
-            except ImportError:       # numba unavailable: the numpy path serves
-                process = None
-        self._process = process or self._numpy_process
-        #: evaluate outputs, margins and regime with the compiled kernels where the process
-        #: model is the compiled nominal one (:mod:`.fastoutputs`, and the output frames in one
-        #: call, :func:`.fastukf.nowcast_corner`); False: the numpy reference
-        self.fast_outputs = True
         s = settings
         p0 = np.diag([s.theta_sigma0**2, s.theta_dot_sigma0**2, s.tau_sigma**2, s.offset_sigma0**2])
-        self.ufilter = UnscentedFilter(4, self._fx, np.zeros(4), p0, s.process_noise(0.01), gate=s.gate)
-        #: run the filter's steps through the compiled kernels (:mod:`.fastukf`): the whole
-        #: prediction in one call where the process model is the compiled nominal one;
-        #: False: the numpy reference (filterpy-based ``UnscentedFilter`` methods)
-        self.fast_filter = True
+        # the encoder has disagreed for several samples in a row: the filter has lost the corner
+        # (an impulse larger than its torque model), not met an outlier. Reopen the covariance;
+        # the offset keeps its value (frozen) and its uncertainty grows less, so that it
+        # re-learns once the corner is quiet again
+        recovery = GateRecovery(s.recover_after, (s.recover_inflation,) * 3 + (s.recover_offset_inflation,), (3,))
+        self.ufilter = UnscentedFilter(4, self._fx, np.zeros(4), p0, s.process_noise(0.01), gate=s.gate,
+                                       recovery=recovery, backend=backend)
+        self._backend_name = backend
+        #: the corner's numeric steps (:class:`CornerBackend`)
+        self.backend: CornerBackend = corner_backend(self, backend)
         self._r1 = np.array([[s.encoder_sigma**2 + s.encoder_extra_sigma**2]])    # the angle's R
-        self._qpar_of: EstimatorSettings | None = None
         self.initialised = False
-        self._gated = 0
         self._boost_left = 0
         self._freeze_until = -np.inf
         from scipy.stats import chi2
         self._maneuver_threshold = {1: chi2.ppf(settings.maneuver_nis, 1), 2: chi2.ppf(settings.maneuver_nis, 2)}
         self.last_nis: dict[str, float] = {}
 
-    @property
-    def fast_filter(self) -> bool:
-        return self.ufilter.compiled
-
-    @fast_filter.setter
-    def fast_filter(self, on: bool) -> None:
-        from . import ukf
-        self.ufilter.compiled = bool(on) and ukf.COMPILED
-
-    @property
-    def _qpar(self) -> Array:
-        """The process-noise parameters of the compiled steps (q_theta_dot, tau_sigma,
-        tau_corr, offset_walk), following ``settings``."""
-        s = self.settings
-        if self._qpar_of is not s:
-            self._qpar_arr = np.array([s.q_theta_dot, s.tau_sigma, s.tau_corr, s.offset_walk], float)
-            self._qpar_of = s
-        return self._qpar_arr
-
-    def _fused(self) -> bool:
-        """The whole prediction (and the frames) can run as one compiled call."""
-        return _fk is not None and isinstance(self._process, _FastProcess)
-
     # -- process model ------------------------------------------------------------------------
-    def _numpy_process(self, X: Array, t0: float, t1: float) -> Array:
+    def process(self, X: Array, t0: float, t1: float) -> Array:
+        """The process model: states X (N, 4) at t0 propagated to t1 by RK4 substeps of the
+        corner's equation of motion under the lag-compensated actuator input; tau is held over
+        the interval and decays at its end (discrete Gauss-Markov)."""
         s = self.settings
         n = max(1, int(np.ceil((t1 - t0) / s.max_substep - 1e-9)))
         h = (t1 - t0) / n
@@ -230,37 +316,36 @@ class CornerEstimator:
             d_in, v = self.actuator.at(t)
             return m.acceleration(t, th, om, d_in - b, v, tau)
 
-        # tau is held over the interval and decays at its end (discrete Gauss-Markov)
-        for j in range(n):
-            tj = t0 + j * h
-            k1t, k1o = om, acc(tj, th, om)
-            k2t, k2o = om + 0.5 * h * k1o, acc(tj + 0.5 * h, th + 0.5 * h * k1t, om + 0.5 * h * k1o)
-            k3t, k3o = om + 0.5 * h * k2o, acc(tj + 0.5 * h, th + 0.5 * h * k2t, om + 0.5 * h * k2o)
-            k4t, k4o = om + h * k3o, acc(tj + h, th + h * k3t, om + h * k3o)
-            th = th + h / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t)
-            om = om + h / 6.0 * (k1o + 2 * k2o + 2 * k3o + k4o)
+        # a state the loop cannot close goes non-finite here: the filter counts it and
+        # re-initialises (never propagated), so the floating-point warnings are not needed
+        with np.errstate(over="ignore", invalid="ignore"):
+            for j in range(n):
+                tj = t0 + j * h
+                k1t, k1o = om, acc(tj, th, om)
+                k2t, k2o = om + 0.5 * h * k1o, acc(tj + 0.5 * h, th + 0.5 * h * k1t, om + 0.5 * h * k1o)
+                k3t, k3o = om + 0.5 * h * k2o, acc(tj + 0.5 * h, th + 0.5 * h * k2t, om + 0.5 * h * k2o)
+                k4t, k4o = om + h * k3o, acc(tj + h, th + h * k3t, om + h * k3o)
+                th = th + h / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t)
+                om = om + h / 6.0 * (k1o + 2 * k2o + 2 * k3o + k4o)
         tau = tau * np.exp(-(t1 - t0) / s.tau_corr)
         return np.column_stack([th, om, tau, b])
 
     def _fx(self, sigmas: Array, dt: float, t0: float = 0.0) -> Array:
-        return self._process(sigmas, t0, t0 + dt)
-
-    # -- measurement models -------------------------------------------------------------------
-    def _d(self, X: Array) -> tuple[Array, float]:
-        d_in, v = self.actuator.at(self.t if self.t is not None else 0.0)
-        return d_in - X[:, 3], v
-
-    def _see_force(self, X: Array) -> Array:
-        pv = self.fast_pv()
-        if pv is not None:             # the same member law, compiled (see fastoutputs)
-            return self._fast_eval(pv, X)[:, 4]
-        d, v = self._d(X)
-        k = self.model.snapshot(X[:, 0], X[:, 1], d, v)
-        return -self.model.element_forces(k)["member_force"]
+        return self.process(sigmas, t0, t0 + dt)
 
     # -- steps ----------------------------------------------------------------------------------
     def add_actuator(self, t: float, d: float, v: float | None = None) -> None:
         self.actuator.push(t, d, v)
+
+    def _take_boost(self) -> float:
+        boost = self.settings.maneuver_boost if self._boost_left > 0 else 1.0
+        self._boost_left = max(self._boost_left - 1, 0)
+        return boost
+
+    def _frozen(self, t: float) -> tuple[int, ...]:
+        # during a detected impulse the offset is not corrected from the encoder: the motion
+        # is the impulse's, and the SEE's kink makes the unscented correlations unreliable
+        return (3,) if (self._boost_left > 0 or t < self._freeze_until) else ()
 
     def _advance(self, t: float) -> bool:
         """Predict to time t. Returns False when not possible yet (no actuator data)."""
@@ -278,17 +363,7 @@ class CornerEstimator:
             self.initialised = False
             return True
         if dt > 0:
-            boost = self.settings.maneuver_boost if self._boost_left > 0 else 1.0
-            self._boost_left = max(self._boost_left - 1, 0)
-            f = self.ufilter
-            if f.compiled and self._fused():
-                a = self.actuator
-                ok = f.finish_predict(*_fk.predict_corner(
-                    f.x, f.P, f.Wm, f.Wc, f.scale_sq, f.c_redraw, self._process.pv, self.t, dt, boost,
-                    self.settings.max_substep, self._qpar, a.buf, a.lo, a.hi, a.lag))
-            else:
-                ok = f.predict(dt, Q=self.settings.process_noise(dt, boost), t0=self.t)
-            if not ok:
+            if not self.backend.predict(self.t, dt, self._take_boost()):
                 self.initialised = False
         self.t = t
         return True
@@ -305,14 +380,12 @@ class CornerEstimator:
         self.ufilter.reset(x0, p0)
         self.t = t
         self.initialised = True
-        self._gated = 0
         self._boost_left = 0
         self._freeze_until = -np.inf
 
     def add_encoder(self, t: float, theta: float, velocity: float | None = None) -> bool:
         """Update with an accepted (glitch-filtered) encoder sample; returns whether used."""
         s = self.settings
-        f = self.ufilter
         use_v = s.use_velocity and velocity is not None and np.isfinite(velocity)
         r_th = s.encoder_sigma**2 + s.encoder_extra_sigma**2
         if use_v:
@@ -322,12 +395,16 @@ class CornerEstimator:
             z = np.array([theta])
             R = self._r1 if self._r1[0, 0] == r_th else np.array([[r_th]])
         m = z.size                      # the measurement is the first m states: X[:, :m]
-        if (f.compiled and self.initialised and self.t is not None and 0.0 < t - self.t <= s.max_predict
-                and self.actuator.ready and self._fused() and math.isfinite(theta)
-                and (not use_v or math.isfinite(velocity))):
-            # prediction and update in one compiled call (the same steps as below)
-            res = self._step(t, z, R, m)
+        surprise = float(self._maneuver_threshold[m])
+        if (self.initialised and self.t is not None and 0.0 < t - self.t <= s.max_predict
+                and self.actuator.ready and math.isfinite(theta) and (not use_v or math.isfinite(velocity))):
+            # the prediction and the update as one backend step
+            t0 = self.t
+            boost = self._take_boost()
+            res = self.backend.encoder_step(t0, t - t0, boost, z, R, m, self._frozen(t), surprise)
+            self.t = t
             if res is None:             # the prediction failed: start again from this sample
+                self.initialised = False
                 self._initialise(t, theta, velocity)
                 return True
         else:
@@ -336,25 +413,8 @@ class CornerEstimator:
             if not self.initialised:
                 self._initialise(t, theta, velocity)
                 return True
-            # during a detected impulse the offset is not corrected from the encoder: the motion
-            # is the impulse's, and the SEE's kink makes the unscented correlations unreliable
-            frozen = (3,) if (self._boost_left > 0 or t < self._freeze_until) else ()
-            surprise = (self._maneuver_threshold[m], (3,))
-            res = f.update_states(z, R, m, frozen=frozen, freeze_above=surprise)
-        if not res.accepted and res.reason == "innovation gate":
-            self._gated += 1
-            if self._gated >= s.recover_after:
-                # The encoder has disagreed for several samples in a row: the filter has lost
-                # the corner (an impulse larger than its torque model), not met an outlier.
-                self.ufilter.counts["gate recovery: covariance inflated"] += 1
-                # reopen the covariance; the offset keeps its value (frozen below) and its
-                # uncertainty grows less, so that it re-learns once the corner is quiet again
-                scale = np.sqrt(np.array([s.recover_inflation] * 3 + [s.recover_offset_inflation]))
-                self.ufilter.P = self.ufilter.P * np.outer(scale, scale)
-                self.ufilter.sigmas_f = self.ufilter.draw_sigmas()
-                res = self.ufilter.update_states(z, R, m, gate=False, frozen=(3,))
-        if res.accepted:
-            self._gated = 0
+            res = self.ufilter.update_states(z, R, m, frozen=self._frozen(t), freeze_above=(surprise, (3,)),
+                                             recover=True)
         if math.isfinite(res.nis) and res.nis > self._maneuver_threshold[m]:
             # an impulse the torque model did not expect: open up tau and b for a few steps
             # (adaptive process noise, "manoeuvre detection")
@@ -364,73 +424,27 @@ class CornerEstimator:
         self.last_nis["encoder"] = res.nis
         return res.accepted
 
-    def _step(self, t: float, z: Array, R: Array, m: int):
-        """``_advance(t)`` and the encoder update of :meth:`add_encoder` as one compiled call
-        (:func:`.fastukf.step_corner`); None where the prediction failed (the filter was
-        re-initialised, as by ``_advance``)."""
-        s, f, a = self.settings, self.ufilter, self.actuator
-        dt = t - self.t
-        boost = s.maneuver_boost if self._boost_left > 0 else 1.0
-        self._boost_left = max(self._boost_left - 1, 0)
-        frozen = (3,) if (self._boost_left > 0 or t < self._freeze_until) else ()
-        surprise = float(self._maneuver_threshold[m])
-        pst, ust, nis, x, P, sig, pack = _fk.step_corner(
-            f.x, f.P, f.Wm, f.Wc, f.scale_sq, f.c_redraw, self._process.pv, self.t, dt, boost, s.max_substep,
-            self._qpar, a.buf, a.lo, a.hi, a.lag, m, z, R, _chi2_ppf(f.gate, m), surprise,
-            f._mask(frozen), f._mask((3,)))
-        self.t = t
-        if pst != _fk.OK:
-            if not f.finish_predict(pst, x, P, sig):
-                self.initialised = False
-                return None
-            return f.update_states(z, R, m, frozen=frozen, freeze_above=(surprise, (3,)))   # repaired P
-        return f.finish_step(z, ust, nis, x, P, sig, pack)
-
     def add_load_cell(self, t: float, force: float) -> bool:
+        """Update with a load-cell force sample; returns whether used."""
         if not self.model.params.load_cell:
             self.ufilter.counts["rejected:no load cell on this corner"] += 1
             return False
         if not self._advance(t) or not self.initialised:
             return False
-        s = self.settings
-        f = self.ufilter
-        pv = self.fast_pv()
-        if f.compiled and pv is not None and math.isfinite(force):
-            # the member force at the sigma points and the update in one compiled call
-            z, a = np.array([float(force)]), self.actuator
-            res = f.finish_update(z, *_fk.update_member_force(
-                f.sigmas_f, f.x, f.P, f.Wm, f.Wc, pv, self.t, a.buf, a.lo, a.hi, a.lag, z,
-                np.array([[s.load_cell_sigma**2]]), _chi2_ppf(f.gate, 1), f.c_redraw, f._mask(())))
-        else:
-            res = f.update_with(np.array([force]), np.array([[s.load_cell_sigma**2]]),
-                                lambda X: self._see_force(X)[:, None])
+        res = self.backend.load_cell_update(t, force)
         self.last_nis["load_cell"] = res.nis
         return res.accepted
 
-    # -- outputs ----------------------------------------------------------------------------------
-    def fast_pv(self) -> Array | None:
-        """The packed parameters of the compiled path, or None where the numpy path serves."""
-        if not self.fast_outputs or _FastProcess is None:     # numba unavailable: no compiled path
-            return None
-        return self._process.pv if isinstance(self._process, _FastProcess) else None
+    # -- outputs: functions of (time, input, state) ------------------------------------------------
+    def evaluate(self, t: float, X: Array, strap: float = math.nan) -> Array:
+        """The row (:data:`~.frames.ROW`: outputs, margins with strap rating ``strap``, regime)
+        at states X (N, 4) at time t."""
+        return self.backend.evaluate(t, X, strap)
 
-    def _fast_eval(self, pv: Array, X: Array, strap: float = np.nan) -> Array:
-        from .fastoutputs import evaluate
-        d, v = self._d(X)
-        p = self.model.params
-        return evaluate(pv, X, d, v, p.sea.actuator_force_rating, strap, p.rover.swingarm_range[0])
-
-    def _outputs(self, X: Array) -> Array:
-        pv = self.fast_pv()
-        if pv is not None:
-            return self._fast_eval(pv, X)[:, :10]
-        d, v = self._d(X)
-        m = self.model
-        acc = m.acceleration(self.t, X[:, 0], X[:, 1], d, v, X[:, 2])
-        k = m.snapshot(X[:, 0], X[:, 1], d, v, self.t or 0.0, X[:, 2])
-        o = member_outputs(m, k, acc)
-        return np.column_stack([X[:, 0], X[:, 1], o["phi"], o["phi_dot"], o["see_force"], o["go_force"],
-                                o["actuator_force"], o["wheel_load"], X[:, 2], X[:, 3]])
+    def summary(self, t: float, x: Array, P: Array, strap: float = math.nan) -> tuple[Array, Array]:
+        """Means and one-sigma values of the row over the sigma points of (x, P) at time t (the
+        regime at x, its one-sigma 0). Raises LinAlgError where P is not positive definite."""
+        return self.backend.summary(t, np.asarray(x, float), np.asarray(P, float), strap)
 
     def estimate(self) -> CornerEstimate | None:
         """The posterior at the filter time, with the outputs and their one-sigma values."""
@@ -443,94 +457,37 @@ class CornerEstimator:
         changing the filter (the glitch filter's lookahead makes the posterior 20 ms old)."""
         if not self.initialised or self.t is None or t < self.t:
             return None
-        if t == self.t:
-            return self.ufilter.x.copy(), self.ufilter.P.copy()
-        f = self.ufilter
-        sig = f.points_fn.sigma_points(f.x, f.P)
-        prop = self._process(sig, self.t, t)
-        if not np.all(np.isfinite(prop)):
-            return None
-        x = f.Wm @ prop
-        d = prop - x
-        P = (d.T * f.Wc) @ d + self.settings.process_noise(t - self.t)
-        return x, 0.5 * (P + P.T)
-
-    def nowcast_into(self, t: float, ok: bool, j: int, nc: int, V: Array, SG: Array, VALID: Array,
-                     strap: float, mset: Array) -> bool | None:
-        """The compiled output frames of this corner at t: :meth:`predicted`, :meth:`_estimate`
-        and :func:`~.margins.corner_margins` (tension rating ``strap``; ``mset`` =
-        (max_theta_sigma, max_force_sigma, max_moment_sigma)) in one call
-        (:func:`.fastukf.nowcast_corner`), written as corner j of nc into the frame buffers of
-        :meth:`~.vehicle_estimator.VehicleEstimator.frames`; ``ok``: the corner's data are not
-        stale. Returns whether there is an estimate (False: the entries stay invalid), or None
-        where the compiled path does not serve (``fast_outputs`` off, or a model the compiled
-        path does not cover): the caller then uses the numpy reference."""
-        if not (self.fast_outputs and self._fused()):
-            return None
-        if not self.initialised or self.t is None or t < self.t:
-            return False
-        f, a, p = self.ufilter, self.actuator, self.model.params
-        st = _fk.nowcast_corner(f.x, f.P, f.Wm, f.Wc, f.scale_sq, self._process.pv, self.t, t,
-                                self.settings.max_substep, self._qpar, a.buf, a.lo, a.hi, a.lag,
-                                p.sea.actuator_force_rating, strap, p.rover.swingarm_range[0], mset,
-                                ok, j, nc, V, SG, VALID)
-        if st == _fk.OK:
-            return True
-        if st == _fk.PROCESS_NONFINITE:          # predicted() returns None
-            return False
-        if st == _fk.SIGMA_NOT_PD:               # the reference's sigma points raise these
-            raise np.linalg.LinAlgError("covariance is not positive definite")
-        raise ValueError("array must not contain infs or NaNs")
+        return self.backend.predicted(self.t, t, self.ufilter.x, self.ufilter.P)
 
     def nowcast(self, t: float) -> CornerEstimate | None:
+        """The estimate predicted to time t >= the filter time."""
         pred = self.predicted(t)
         if pred is None:
             return None
         return self._estimate(t, *pred)
 
+    def nowcast_row(self, t: float, ok: bool, dest: Array, V: Array, SG: Array, VALID: Array,
+                    strap: float, mset: Array) -> bool:
+        """This corner's output frames at t (:meth:`predicted`, :meth:`summary` and the margins'
+        validity, tension rating ``strap``, limits ``mset``, :func:`~.margins.margin_limits`)
+        written into the frame buffers at ``dest`` (:func:`~.frames.destinations`); ``ok``: the
+        corner's data are not stale. False where there is no estimate (the entries stay invalid)."""
+        if not self.initialised or self.t is None or t < self.t:
+            return False
+        return self.backend.nowcast_row(self.t, t, self.ufilter.x, self.ufilter.P, strap, mset, ok, dest, V, SG,
+                                        VALID)
+
     def _estimate(self, t: float, x: Array, P: Array) -> CornerEstimate:
-        f = self.ufilter
-        pv = self.fast_pv()
-        if pv is not None and _fk is not None:
-            # sigma points, outputs, their means and one-sigma values, regime: one compiled call
-            a, p = self.actuator, self.model.params
-            st, out = _fk.estimate_corner(np.asarray(x, float), np.asarray(P, float), f.Wm, f.Wc, f.scale_sq, pv,
-                                          t, a.buf, a.lo, a.hi, a.lag, p.sea.actuator_force_rating,
-                                          p.rover.swingarm_range[0])
-            if st == _fk.SIGMA_NOT_PD:           # the reference's sigma points raise these
-                raise np.linalg.LinAlgError("covariance is not positive definite")
-            if st != _fk.OK:
-                raise ValueError("array must not contain infs or NaNs")
-            v = out.tolist()
-            return CornerEstimate(t, dict(zip(OUTPUTS, v[:10])), dict(zip(OUTPUTS, v[10:20])), int(v[20]), True, "",
-                                  x.copy(), P.copy(), self.last_nis.get("encoder", float("nan")))
-        saved = self.t
-        self.t = t                      # the outputs read the actuator input at t
-        try:
-            sig = f.points_fn.sigma_points(x, P)
-            out = self._outputs(sig)
-            mean = f.Wm @ out
-            dev = out - mean
-            cov = (dev.T * f.Wc) @ dev
-            pv = self.fast_pv()
-            if pv is not None:
-                regime = int(self._fast_eval(pv, x[None, :])[0, 15])
-            else:
-                d, v = self._d(x[None, :])
-                k = self.model.snapshot(x[:1], x[1:2], d, v)
-                regime = int(self.model.regime(k)[0])
-        finally:
-            self.t = saved
-        sig_out = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        return CornerEstimate(t, dict(zip(OUTPUTS, map(float, mean))), dict(zip(OUTPUTS, map(float, sig_out))),
-                              regime, True, "", x.copy(), P.copy(), self.last_nis.get("encoder", float("nan")))
+        mean, sd = self.summary(t, x, P)
+        v, s = mean.tolist(), sd.tolist()
+        n = len(OUTPUTS)
+        return CornerEstimate(t, dict(zip(OUTPUTS, v[:n])), dict(zip(OUTPUTS, s[:n])), int(v[-1]), True, "",
+                              x.copy(), P.copy(), self.last_nis.get("encoder", float("nan")))
 
     def set_model(self, model: CornerModel) -> None:
         """Use another model (same corner, e.g. a new load share) from the next step on."""
         self.model = model
-        if hasattr(self._process, "pv"):
-            from ..model import fast
-            self._process.pv = fast.pack(model.params)  # type: ignore[attr-defined]
+        self.backend = corner_backend(self, self._backend_name)
 
     def reset(self) -> None:
         self.initialised = False

@@ -36,25 +36,17 @@ import math
 import numpy as np
 
 from ..model import fast
-from .fastoutputs import _point
-from ..model.fastprocess import _propagate
+from ..model.fastprocess import _propagate, supports
+from .fastoutputs import _point, evaluate
+from .frames import ROW, write_row
+from .margins import margin_fault
+from .ukf import (GATED, HYGIENE_NONFINITE, HYGIENE_REPAIR, MEAS_NONFINITE, OK, PROCESS_NONFINITE,  # noqa: F401
+                  SIGMA_NONFINITE, SIGMA_NOT_PD, SINGULAR_S, NumpySteps, UpdateResult)
 
-# status codes
-OK = 0
-SIGMA_NONFINITE = 1        #: sigma points: x or P not finite (the reference raises ValueError)
-SIGMA_NOT_PD = 2           #: sigma points: covariance not positive definite (LinAlgError)
-PROCESS_NONFINITE = 3      #: the process model returned non-finite values
-HYGIENE_NONFINITE = 4      #: non-finite state or covariance after the step
-HYGIENE_REPAIR = 5         #: Cholesky of the symmetrised P failed: repair it (eigh) in Python
-MEAS_NONFINITE = 6         #: the measurement model returned non-finite values
-SINGULAR_S = 7             #: singular innovation covariance
-GATED = 8                  #: innovation gate
+_write_row = fast.twin(write_row, margin_fault=fast.twin(margin_fault))
 
-#: columns of the frame buffers per corner: estimates, forces, margins, regime
-N_EST, N_FORCE, N_MARGIN = 6, 4, 5
-PER_CORNER = N_EST + N_FORCE + N_MARGIN + 1
-EST_COLS = (0, 1, 2, 3, 8, 9)          # OUTPUTS indices of the estimates topic
-FORCE_COLS = (4, 5, 6, 7)              # ... of the forces topic
+#: the row of one corner's outputs, margins and regime (:mod:`.frames`)
+N_ROW = len(ROW)
 
 
 @fast._jit()
@@ -116,13 +108,20 @@ def _sigma_points(x, P, scale_sq, out, L):
 
 
 @fast._jit()
+def _draw(x, P, scale_sq):
+    """(status, sigma points, their Cholesky factor) of (x, P)."""
+    n = x.size
+    L = np.zeros((n, n))
+    pts = np.empty((2 * n + 1, n))
+    st = _sigma_points(x, P, scale_sq, pts, L)
+    return st, pts, L
+
+
+@fast._jit()
 def sigma_points(x, P, scale_sq):
     """(status, sigmas (2n+1, n)) of (x, P)."""
-    n = x.size
-    out = np.empty((2 * n + 1, n))
-    L = np.zeros((n, n))
-    st = _sigma_points(x, P, scale_sq, out, L)
-    return st, out
+    st, pts, _ = _draw(x, P, scale_sq)
+    return st, pts
 
 
 @fast._jit()
@@ -245,13 +244,10 @@ def _process_noise(dt, boost, qpar, Q):
 def _predict_into(x, P, Wm, Wc, scale_sq, c_redraw, pv, t0, dt, boost, max_substep, qpar, buf, lo, hi, lag,
                   xo, Po, sig):
     n = x.size
-    N = 2 * n + 1
-    L = np.zeros((n, n))
-    pts = np.empty((N, n))
-    st = _sigma_points(x, P, scale_sq, pts, L)
+    st, pts, L = _draw(x, P, scale_sq)
     if st != OK:
         return st
-    prop = np.empty((N, n))
+    prop = np.empty_like(pts)
     _propagate_corner(pts, pv, t0, t0 + dt, max_substep, buf, lo, hi, lag, qpar[2], prop)
     Q = np.empty((n, n))
     _process_noise(dt, boost, qpar, Q)
@@ -379,13 +375,6 @@ def _update_into(sigmas_f, x, P, Wm, Wc, sig_h, z, R, gate_thr, freeze_thr, froz
     return _hygiene(xn, Pn, c_redraw, sig, np.zeros((n, n))), nis
 
 
-def unpack_aux(aux: np.ndarray, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """K (n, m), y (m,), S (m, m), SI (m, m) of an update's packed ``aux``."""
-    k = n * m
-    return (aux[:k].reshape(n, m), aux[k:k + m], aux[k + m:k + m + m * m].reshape(m, m),
-            aux[k + m + m * m:k + m + 2 * m * m].reshape(m, m))
-
-
 @fast._jit()
 def update(sigmas_f, x, P, Wm, Wc, sig_h, z, R, gate_thr, freeze_thr, frozen, freeze_idx, c_redraw):
     """:func:`_update_into` with fresh outputs: (status, nis, x, P, sigmas, aux); x, P, sigmas
@@ -409,14 +398,15 @@ def update_states(sigmas_f, x, P, Wm, Wc, m, z, R, gate_thr, freeze_thr, frozen,
 
 
 @fast._jit()
-def step_corner(x, P, Wm, Wc, scale_sq, c_redraw, pv, t0, dt, boost, max_substep, qpar, buf, lo, hi, lag,
-                m, z, R, gate_thr, freeze_thr, frozen, freeze_idx):
-    """One encoder sample: :func:`predict_corner` then :func:`update_states`, in one call.
+def step_corner(x, P, Wm, Wc, scale_sq, c_redraw, m, gate_thr, freeze_thr, frozen, freeze_idx, z, R,
+                pv, t0, dt, boost, max_substep, qpar, buf, lo, hi, lag):
+    """One encoder sample: :func:`predict_corner` then :func:`update_states`, in one call
+    (the convention of :meth:`~.ukf.UnscentedFilter.step_by`).
 
     Returns (predict status, update status, nis, x, P, sigmas, pack). Where the prediction is
     OK, x, P and sigmas are the posterior if the update status is OK or a hygiene code, the
     prior (a copy) if the update was rejected, and ``pack`` holds x_prior, P_prior, x_post,
-    P_post (the posterior, when accepted) and the update's K, y, S, SI (:func:`unpack`).
+    P_post (the posterior, when accepted) and the update's K, y, S, SI (:func:`~.ukf.unpack`).
     Where the prediction is not OK the update is not run: x, P (and sigmas) are the
     prediction's output, for the caller's handling of the status."""
     n = x.size
@@ -448,28 +438,19 @@ def step_corner(x, P, Wm, Wc, scale_sq, c_redraw, pv, t0, dt, boost, max_substep
     return pst, ust, nis, xn, Pn, sig, pack
 
 
-def unpack(pack: np.ndarray, n: int, m: int, group: str) -> tuple[np.ndarray, ...]:
-    """Views of :func:`step_corner`'s pack: group "prior" (x_prior, P_prior), "post"
-    (x_post, P_post) or "gain" (K, y, S, SI)."""
-    if group == "prior":
-        return pack[:n], pack[n:n + n * n].reshape(n, n)
-    if group == "post":
-        q = n + n * n
-        return pack[q:q + n], pack[q + n:q + n + n * n].reshape(n, n)
-    return unpack_aux(pack[2 * n + 2 * n * n:], n, m)
-
-
 @fast._jit()
-def update_member_force(sigmas_f, x, P, Wm, Wc, pv, t, buf, lo, hi, lag, z, R, gate_thr, c_redraw, frozen):
+def update_member_force(sigmas_f, x, P, Wm, Wc, c_redraw, gate_thr, freeze_thr, frozen, freeze_idx, z, R,
+                        pv, t, buf, lo, hi, lag):
     """The load-cell update (``CornerEstimator.add_load_cell``): the member force of the
-    compiled outputs at the sigma points as the measurement, then :func:`update`."""
+    compiled outputs at the sigma points as the measurement, then :func:`update` (the
+    convention of :meth:`~.ukf.UnscentedFilter.update_by`)."""
     N, n = sigmas_f.shape
     out = np.empty((N, 16))
     _eval_points(sigmas_f, pv, buf, lo, hi, lag, t, 0.0, np.nan, 0.0, out)
     sig_h = np.empty((N, 1))
     for i in range(N):
         sig_h[i, 0] = out[i, 4]
-    return update(sigmas_f, x, P, Wm, Wc, sig_h, z, R, gate_thr, np.inf, frozen, frozen, c_redraw)
+    return update(sigmas_f, x, P, Wm, Wc, sig_h, z, R, gate_thr, freeze_thr, frozen, freeze_idx, c_redraw)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -485,27 +466,25 @@ def _eval_points(X, pv, buf, lo, hi, lag, t, rating, strap, theta_lo, out):
 
 
 @fast._jit()
-def _estimate_into(xp, Pp, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo, mean, sd):
-    """``CornerEstimator._estimate`` (and the margins): means and one-sigma values of the 10
-    outputs and 5 margins over the sigma points of (xp, Pp) at t, then the regime at xp
-    (mean[15]). Returns OK or the sigma-point failure."""
+def _summary_into(xp, Pp, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo, mean, sd):
+    """Means and one-sigma values of the 10 outputs and 5 margins over the sigma points of
+    (xp, Pp) at t, then the regime at xp: the row (:data:`~.frames.ROW`) into mean, sd (the
+    regime's sd is 0). Returns OK or the sigma-point failure."""
     n = xp.size
-    N = 2 * n + 1
-    L = np.zeros((n, n))
-    sig2 = np.empty((N, n))
-    st = _sigma_points(xp, Pp, scale_sq, sig2, L)
+    st, sig, _ = _draw(xp, Pp, scale_sq)
     if st != OK:
         return st
-    out = np.empty((N, 16))
-    _eval_points(sig2, pv, buf, lo, hi, lag, t, rating, strap, theta_lo, out)
-    reg = np.empty((1, 16))
+    N = sig.shape[0]
+    out = np.empty((N, N_ROW))
+    _eval_points(sig, pv, buf, lo, hi, lag, t, rating, strap, theta_lo, out)
+    reg = np.empty((1, N_ROW))
     _eval_points(xp.reshape((1, n)), pv, buf, lo, hi, lag, t, rating, strap, theta_lo, reg)
-    for c in range(15):
+    for c in range(N_ROW - 1):
         s = 0.0
         for i in range(N):
             s += Wm[i] * out[i, c]
         mean[c] = s
-    for c in range(15):
+    for c in range(N_ROW - 1):
         s = 0.0
         for i in range(N):
             dv = out[i, c] - mean[c]
@@ -516,94 +495,201 @@ def _estimate_into(xp, Pp, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, st
             sd[c] = math.sqrt(s)
         else:
             sd[c] = 0.0
-    mean[15] = reg[0, 15]
+    mean[N_ROW - 1] = reg[0, N_ROW - 1]
+    sd[N_ROW - 1] = 0.0
     return OK
 
 
 @fast._jit()
-def estimate_corner(x, P, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, theta_lo):
-    """``CornerEstimator._estimate(t, x, P)``: (status, out) with out[:10] the output means,
-    out[10:20] their one-sigma values and out[20] the regime."""
-    mean = np.empty(16)
-    sd = np.empty(15)
-    st = _estimate_into(x, P, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, np.nan, theta_lo, mean, sd)
-    out = np.empty(21)
-    out[:10] = mean[:10]
-    out[10:20] = sd[:10]
-    out[20] = mean[15]
-    return st, out
+def _predicted_into(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo, hi, lag, xp, Pp):
+    """``CornerEstimator.predicted(t)``: (x, P) at t0 predicted to t >= t0 into xp, Pp (the
+    moments of the propagated points plus Q, symmetrised). Returns OK, PROCESS_NONFINITE or
+    the sigma-point failure."""
+    n = x.size
+    if t == t0:
+        xp[:] = x
+        Pp[:, :] = P
+        return OK
+    st, sig, _ = _draw(x, P, scale_sq)
+    if st != OK:
+        return st
+    prop = np.empty_like(sig)
+    _propagate_corner(sig, pv, t0, t, max_substep, buf, lo, hi, lag, qpar[2], prop)
+    if not _all_finite(prop):
+        return PROCESS_NONFINITE
+    _moments(prop, Wm, Wc, xp, Pp)
+    Q = np.empty((n, n))
+    _process_noise(t - t0, 1.0, qpar, Q)
+    for a in range(n):
+        for b in range(n):
+            Pp[a, b] = Pp[a, b] + Q[a, b]
+    for a in range(n):
+        for b in range(a + 1, n):
+            s = 0.5 * (Pp[a, b] + Pp[b, a])
+            Pp[a, b] = s
+            Pp[b, a] = s
+        Pp[a, a] = 0.5 * (Pp[a, a] + Pp[a, a])
+    return OK
+
+
+@fast._jit()
+def predict_state(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo, hi, lag):
+    """:func:`_predicted_into` with fresh outputs: (status, xp, Pp)."""
+    xp = np.empty_like(x)
+    Pp = np.empty_like(P)
+    st = _predicted_into(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo, hi, lag, xp, Pp)
+    return st, xp, Pp
+
+
+@fast._jit()
+def summary_corner(x, P, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo):
+    """``CornerEstimator.summary(t, x, P, strap)``: (status, mean, sd) of the row."""
+    mean = np.empty(N_ROW)
+    sd = np.empty(N_ROW)
+    st = _summary_into(x, P, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo, mean, sd)
+    return st, mean, sd
 
 
 @fast._jit()
 def nowcast_corner(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo, hi, lag,
-                   rating, strap, theta_lo, mset, ok, j, nc, V, SG, VALID):
-    """One corner of ``VehicleEstimator.frames``: ``CornerEstimator.predicted(t)`` (x, P at t0
-    predicted to t >= t0), ``_estimate`` and ``margins.corner_margins`` on that prediction.
-
-    Writes corner j of nc into the frame buffers V (values), SG (one-sigma) and VALID, laid out
-    topic by topic: estimates (6 per corner), forces (4), margins (5), regime (1); ``ok``: the
-    corner's data are not stale. ``mset`` = (max_theta_sigma, max_force_sigma,
-    max_moment_sigma). Returns OK, PROCESS_NONFINITE (no prediction: the corner's entries are
-    left as they are, invalid) or the sigma-point failure the reference raises on."""
-    n = x.size
-    N = 2 * n + 1
-    if t == t0:
-        xp = x.copy()
-        Pp = P.copy()
-    else:
-        L = np.zeros((n, n))
-        sig = np.empty((N, n))
-        st = _sigma_points(x, P, scale_sq, sig, L)
-        if st != OK:
-            return st
-        prop = np.empty((N, n))
-        _propagate_corner(sig, pv, t0, t, max_substep, buf, lo, hi, lag, qpar[2], prop)
-        if not _all_finite(prop):
-            return PROCESS_NONFINITE
-        xp = np.empty(n)
-        Pp = np.empty((n, n))
-        _moments(prop, Wm, Wc, xp, Pp)
-        Q = np.empty((n, n))
-        _process_noise(t - t0, 1.0, qpar, Q)
-        for a in range(n):
-            for b in range(n):
-                Pp[a, b] = Pp[a, b] + Q[a, b]
-        for a in range(n):
-            for b in range(a + 1, n):
-                s = 0.5 * (Pp[a, b] + Pp[b, a])
-                Pp[a, b] = s
-                Pp[b, a] = s
-            Pp[a, a] = 0.5 * (Pp[a, a] + Pp[a, a])
-    mean = np.empty(16)
-    sd = np.empty(15)
-    st = _estimate_into(xp, Pp, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo, mean, sd)
+                   rating, strap, theta_lo, mset, ok, dest, V, SG, VALID):
+    """One corner of ``VehicleEstimator.frames``: :func:`_predicted_into` (x, P at t0 predicted
+    to t >= t0) and :func:`_summary_into` on that prediction, written into the frame buffers
+    V (values), SG (one-sigma) and VALID at the corner's positions ``dest`` by
+    :func:`~.frames.write_row` (margin validity included); ``ok``: the corner's data are not
+    stale; ``mset``: :func:`~.margins.margin_limits`. Returns OK, PROCESS_NONFINITE (no
+    prediction: the corner's entries are left as they are, invalid) or the sigma-point
+    failure the reference raises on."""
+    xp = np.empty_like(x)
+    Pp = np.empty_like(P)
+    st = _predicted_into(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo, hi, lag, xp, Pp)
     if st != OK:
         return st
-    e0 = N_EST * j
-    f0 = N_EST * nc + N_FORCE * j
-    m0 = (N_EST + N_FORCE) * nc + N_MARGIN * j
-    r0 = (N_EST + N_FORCE + N_MARGIN) * nc + j
-    cols_e = (0, 1, 2, 3, 8, 9)
-    for k in range(N_EST):
-        V[e0 + k] = mean[cols_e[k]]
-        SG[e0 + k] = sd[cols_e[k]]
-        VALID[e0 + k] = ok
-    for k in range(N_FORCE):
-        V[f0 + k] = mean[4 + k]
-        SG[f0 + k] = sd[4 + k]
-        VALID[f0 + k] = ok
-    V[r0] = mean[15]
-    VALID[r0] = ok
-    th_ok = not math.sqrt(Pp[0, 0]) > mset[0]
-    for k in range(N_MARGIN):
-        val = mean[10 + k]
-        s = sd[10 + k]
-        V[m0 + k] = val
-        SG[m0 + k] = s
-        good = math.isfinite(val) and th_ok
-        if k == 0:
-            good = good and not s > mset[2]
-        elif k == 1 or k == 2:
-            good = good and not s > mset[1]
-        VALID[m0 + k] = ok and good
+    mean = np.empty(N_ROW)
+    sd = np.empty(N_ROW)
+    st = _summary_into(xp, Pp, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo, mean, sd)
+    if st != OK:
+        return st
+    _write_row(mean, sd, math.sqrt(Pp[0, 0]), mset, ok, dest, V, SG, VALID)
     return OK
+
+
+# ---------------------------------------------------------------------------------------------
+# the numba backends
+# ---------------------------------------------------------------------------------------------
+def _raise_sigma(st: int) -> None:
+    """The sigma-point failures, raised as the reference's sigma points raise them."""
+    if st == SIGMA_NOT_PD:
+        raise np.linalg.LinAlgError("covariance is not positive definite")
+    raise ValueError("array must not contain infs or NaNs")
+
+
+class NumbaSteps(NumpySteps):
+    """The filter's generic steps as compiled calls (:class:`~.ukf.NumpySteps` for
+    measurements of more than two values, which the kernels do not cover)."""
+
+    name = "numba"
+
+    def __init__(self, points):
+        super().__init__(points)
+        n = points.n
+        self.scale_sq = float(points.alpha**2 * (n + points.kappa))
+
+    def sigma_points(self, x, P):
+        return sigma_points(x, P, self.scale_sq)
+
+    def predict_moments(self, sigmas_f, Q):
+        return predict_moments(sigmas_f, self.Wm, self.Wc, Q, self.c_redraw)
+
+    def update(self, sigmas_f, x, P, sig_h, z, R, thr, fthr, frozen, freeze_idx):
+        if z.size > 2:
+            return super().update(sigmas_f, x, P, sig_h, z, R, thr, fthr, frozen, freeze_idx)
+        return update(sigmas_f, x, P, self.Wm, self.Wc, sig_h, z, R, thr, fthr, frozen, freeze_idx, self.c_redraw)
+
+    def update_states(self, sigmas_f, x, P, m, z, R, thr, fthr, frozen, freeze_idx):
+        if m > 2:
+            return super().update_states(sigmas_f, x, P, m, z, R, thr, fthr, frozen, freeze_idx)
+        return update_states(sigmas_f, x, P, self.Wm, self.Wc, m, z, R, thr, fthr, frozen, freeze_idx,
+                             self.c_redraw)
+
+
+class NumbaCorner:
+    """The corner filter's backend (:class:`~.corner.CornerBackend`) as compiled calls: the
+    whole prediction, the fused prediction and encoder update, the load-cell update, the
+    outputs and the nowcast frames each one call, on the nominal model's packed parameters
+    (:func:`~vertex_suspension.model.fast.pack`). Only for the nominal element list
+    (:func:`~vertex_suspension.model.fastprocess.supports`)."""
+
+    name = "numba"
+
+    def __init__(self, est):
+        if not supports(est.model):
+            raise ValueError("the numba corner backend covers the nominal model only")
+        self.est = est
+        p = est.model.params
+        self.pv = fast.pack(p)
+        self.rating = float(p.sea.actuator_force_rating)
+        self.theta_lo = float(p.rover.swingarm_range[0])
+        self._qpar_of = None
+
+    @property
+    def qpar(self) -> np.ndarray:
+        """(q_theta_dot, tau_sigma, tau_corr, offset_walk), following the estimator's settings."""
+        s = self.est.settings
+        if self._qpar_of is not s:
+            self._qpar = np.array([s.q_theta_dot, s.tau_sigma, s.tau_corr, s.offset_walk], float)
+            self._qpar_of = s
+        return self._qpar
+
+    def _input(self) -> tuple:
+        a = self.est.actuator
+        return a.buf, a.lo, a.hi, a.lag
+
+    def predict(self, t0: float, dt: float, boost: float) -> bool:
+        e = self.est
+        return e.ufilter.predict_by(predict_corner, self.pv, t0, dt, boost, e.settings.max_substep, self.qpar,
+                                    *self._input())
+
+    def encoder_step(self, t0, dt, boost, z, R, m, frozen, surprise) -> UpdateResult | None:
+        e = self.est
+        args = (self.pv, t0, dt, boost, e.settings.max_substep, self.qpar, *self._input())
+        return e.ufilter.step_by(step_corner, args, z, R, m, frozen, (surprise, (3,)), recover=True)
+
+    def load_cell_update(self, t: float, force: float) -> UpdateResult:
+        e = self.est
+        return e.ufilter.update_by(update_member_force, np.array([float(force)]),
+                                   np.array([[e.settings.load_cell_sigma**2]]), self.pv, t, *self._input())
+
+    def evaluate(self, t: float, X: np.ndarray, strap: float = math.nan) -> np.ndarray:
+        d_in, v = self.est.actuator.at(t)
+        X = np.asarray(X, float)
+        return evaluate(self.pv, X, d_in - X[:, 3], v, self.rating, strap, self.theta_lo)
+
+    def predicted(self, t0: float, t: float, x: np.ndarray, P: np.ndarray):
+        f, e = self.est.ufilter, self.est
+        st, xp, Pp = predict_state(x, P, f.Wm, f.Wc, f.scale_sq, self.pv, t0, t, e.settings.max_substep,
+                                   self.qpar, *self._input())
+        if st == PROCESS_NONFINITE:
+            return None
+        if st != OK:
+            _raise_sigma(st)
+        return xp, Pp
+
+    def summary(self, t: float, x: np.ndarray, P: np.ndarray, strap: float = math.nan):
+        f = self.est.ufilter
+        st, mean, sd = summary_corner(np.asarray(x, float), np.asarray(P, float), f.Wm, f.Wc, f.scale_sq, self.pv,
+                                      t, *self._input(), self.rating, strap, self.theta_lo)
+        if st != OK:
+            _raise_sigma(st)
+        return mean, sd
+
+    def nowcast_row(self, t0, t, x, P, strap, mset, ok, dest, V, SG, VALID) -> bool:
+        f, e = self.est.ufilter, self.est
+        st = nowcast_corner(x, P, f.Wm, f.Wc, f.scale_sq, self.pv, t0, t, e.settings.max_substep, self.qpar,
+                            *self._input(), self.rating, strap, self.theta_lo, mset, ok, dest, V, SG, VALID)
+        if st == OK:
+            return True
+        if st == PROCESS_NONFINITE:          # predicted() returns None
+            return False
+        _raise_sigma(st)
+        return False

@@ -15,6 +15,7 @@ margin (force-angle measure).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,20 +54,75 @@ def margin_values(model: CornerModel, theta, theta_dot, d, d_dot, settings: Marg
     ])
 
 
+#: why a margin is not valid (:func:`margin_fault`): none, not finite, the swingarm angle too
+#: uncertain, the margin itself too uncertain
+MARGIN_OK, MARGIN_NOT_FINITE, MARGIN_THETA_SIGMA, MARGIN_SIGMA = 0, 1, 2, 3
+#: for each margin, the entry of :func:`margin_limits` that bounds its one-sigma (-1: none)
+_SIGMA_LIMIT = (2, 1, 1, -1, -1)
+
+
+def margin_limits(settings: MarginSettings) -> np.ndarray:
+    """The validity limits as :func:`margin_fault` reads them: (max_theta_sigma,
+    max_force_sigma, max_moment_sigma)."""
+    return np.array([settings.max_theta_sigma, settings.max_force_sigma, settings.max_moment_sigma], float)
+
+
+def margin_fault(k, value, sigma, theta_sigma, limits):
+    """Why margin k (:data:`MARGINS` order) with ``value`` and one-sigma ``sigma`` is not valid
+    at a swingarm-angle one-sigma ``theta_sigma``: :data:`MARGIN_OK` (valid) or the first fault
+    found. The one home of margin validity: plain Python that numba also compiles (the
+    compiled frames run it, :func:`~.frames.write_row`)."""
+    if not math.isfinite(value):
+        return MARGIN_NOT_FINITE
+    if theta_sigma > limits[0]:
+        return MARGIN_THETA_SIGMA
+    lim = _SIGMA_LIMIT[k]
+    if lim >= 0 and sigma > limits[lim]:
+        return MARGIN_SIGMA
+    return MARGIN_OK
+
+
+def _reason(k: int, fault: int, theta_sigma: float) -> str:
+    if fault == MARGIN_NOT_FINITE:
+        return "load cell fitted: the corner cannot sag" if k == 0 else "not finite"
+    if fault == MARGIN_THETA_SIGMA:
+        return f"theta uncertainty {np.degrees(theta_sigma):.2f} deg above limit"
+    if fault == MARGIN_SIGMA:
+        return "sag-margin uncertainty above limit" if k == 0 else "force uncertainty above limit"
+    return ""
+
+
 @dataclass
 class CornerMargins:
+    """The five margins of one corner, each with its one-sigma, validity and the reason it is
+    not valid ("" where valid)."""
+
     values: dict[str, float]
     sigmas: dict[str, float]
     valid: dict[str, bool]
     reasons: dict[str, str]
 
 
+def margins_from(values: np.ndarray, sigmas: np.ndarray, theta_sigma: float,
+                 settings: MarginSettings = MarginSettings()) -> CornerMargins:
+    """:class:`CornerMargins` of the margins' means and one-sigma values (:data:`MARGINS`
+    order) at a swingarm-angle one-sigma ``theta_sigma``."""
+    lim = margin_limits(settings)
+    vals = [float(v) for v in values]
+    sigs = [float(v) for v in sigmas]
+    reasons = {name: _reason(k, margin_fault(k, vals[k], sigs[k], theta_sigma, lim), theta_sigma)
+               for k, name in enumerate(MARGINS)}
+    return CornerMargins(dict(zip(MARGINS, vals)), dict(zip(MARGINS, sigs)),
+                         {k: r == "" for k, r in reasons.items()}, reasons)
+
+
 def corner_margins(estimator, t: float | None = None,
                    settings: MarginSettings = MarginSettings(),
                    pred: tuple[np.ndarray, np.ndarray] | None = None) -> CornerMargins | None:
     """Margins of a :class:`~vertex_suspension.estimation.corner.CornerEstimator`'s state,
-    at the filter time or predicted to ``t``. ``pred``: the caller's ``estimator.predicted(t)``
-    if it has it already (the same prediction, not computed twice)."""
+    at the filter time or predicted to ``t``: the unscented transform of the state (x, P) at t
+    through the margin laws (:meth:`~.corner.CornerEstimator.summary`). ``pred``: the caller's
+    ``estimator.predicted(t)`` if it has it already (the same prediction, not computed twice)."""
     est = estimator
     if not est.initialised or est.t is None:
         return None
@@ -76,38 +132,6 @@ def corner_margins(estimator, t: float | None = None,
     if pred is None:
         return None
     x, P = pred
-    model = est.model
-    f = est.ufilter
-    saved = est.t
-    est.t = t
-    try:
-        sig = f.points_fn.sigma_points(x, P)
-        pv = est.fast_pv() if hasattr(est, "fast_pv") else None
-        if pv is not None:
-            out = est._fast_eval(pv, sig, settings.strap_tension_rating)[:, 10:15]
-        else:
-            d, v = est._d(sig)
-            with np.errstate(invalid="ignore"):
-                out = margin_values(model, sig[:, 0], sig[:, 1], d, v, settings)
-    finally:
-        est.t = saved
-    mean = f.Wm @ out
-    dev = out - mean
-    sig_out = np.sqrt(np.maximum(np.diag((dev.T * f.Wc) @ dev), 0.0))
-    values = dict(zip(MARGINS, map(float, mean)))
-    sigmas = dict(zip(MARGINS, map(float, sig_out)))
-    th_sig = float(np.sqrt(P[0, 0]))
-    valid, reasons = {}, {}
-    for name in MARGINS:
-        why = ""
-        if not np.isfinite(values[name]):
-            why = "load cell fitted: the corner cannot sag" if name == "sag_margin" else "not finite"
-        elif th_sig > settings.max_theta_sigma:
-            why = f"theta uncertainty {np.degrees(th_sig):.2f} deg above limit"
-        elif name == "sag_margin" and sigmas[name] > settings.max_moment_sigma:
-            why = "sag-margin uncertainty above limit"
-        elif name in ("actuator_margin", "tension_margin") and sigmas[name] > settings.max_force_sigma:
-            why = "force uncertainty above limit"
-        valid[name] = why == ""
-        reasons[name] = why
-    return CornerMargins(values, sigmas, valid, reasons)
+    mean, sd = est.summary(t, x, P, settings.strap_tension_rating)
+    a = len(mean) - 1 - len(MARGINS)          # the margins' place in the row (frames.ROW)
+    return margins_from(mean[a:a + len(MARGINS)], sd[a:a + len(MARGINS)], float(np.sqrt(P[0, 0])), settings)

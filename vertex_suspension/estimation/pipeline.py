@@ -32,15 +32,19 @@ class PipelineSettings:
 
 
 class CornerPipeline:
-    def __init__(self, model: CornerModel, settings: PipelineSettings | None = None):
+    """One corner's glitch filter, measurement queue and filter. ``backend``: "numpy",
+    "numba" or None (:func:`~.backend.choose`) for the corner filter."""
+
+    def __init__(self, model: CornerModel, settings: PipelineSettings | None = None, backend: str | None = None):
         self.model = model
         self.settings = settings or PipelineSettings()
+        self.backend = backend
         self.counts: Counter[str] = Counter()
         self._new()
 
     def _new(self) -> None:
         s = self.settings
-        self.estimator = CornerEstimator(self.model, s.estimator)
+        self.estimator = CornerEstimator(self.model, s.estimator, backend=self.backend)
         self.glitch = make_glitch_filter(lookahead=s.glitch_lookahead, k=s.glitch_k)
         self._queue: list[tuple[float, int, float]] = []      # (t, seq, force)
         self._seq = 0

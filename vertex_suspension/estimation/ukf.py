@@ -1,64 +1,98 @@
-"""Unscented Kalman filter on filterpy, hardened for a rover that runs unattended.
+"""Unscented Kalman filter, hardened for a rover that runs unattended.
 
-:class:`UnscentedFilter` is a ``filterpy.kalman.UnscentedKalmanFilter`` with
+:class:`UnscentedFilter` is composed, not inherited: it holds filterpy's Van der Merwe sigma
+points (:class:`filterpy.kalman.MerweScaledSigmaPoints`, their weights ``Wm``, ``Wc``), a
+backend of numeric steps (:class:`NumpySteps`, the reference, or the compiled
+:class:`~.fastukf.NumbaSteps`, picked once by :func:`~.backend.choose`) and the filter state.
+It has
 
 * batched sigma propagation: the process model receives all sigma points at once
-  (``fx_batch(sigmas (N, n), dt, **kw) -> (N, n)``), instead of filterpy's per-point loop;
-  after the prediction the sigma points are redrawn from the prior (x, P + Q), so that the
-  update accounts for the process noise (exact on a linear model);
-* measurement updates with a per-call measurement function (the set of sensors present
-  changes from step to step: missing measurements simply skip their update), gated by the
-  Mahalanobis distance: an innovation whose NIS exceeds the chi-square quantile ``gate`` is
-  rejected and counted, and the prior is kept;
+  (``fx_batch(sigmas (N, n), dt, **kw) -> (N, n)``); after the prediction the sigma points are
+  redrawn from the prior (x, P + Q), so that the update accounts for the process noise (exact
+  on a linear model);
+* gated measurement updates only: every public update computes the chi-square gate of its
+  own measurement (``gate``, a probability in (0, 1)) and rejects, counts and keeps the prior
+  for an innovation whose NIS exceeds it. The one exception is the configured
+  :class:`GateRecovery`: after ``after`` consecutive gated samples of a channel that asks for
+  it, the covariance is inflated and that sample taken (counted as
+  ``"gate recovery: covariance inflated"``); no caller can take a sample past the gate;
 * covariance hygiene: P is symmetrised after every step and checked positive definite
   (Cholesky); a P that is not is repaired by clipping eigenvalues, and a non-finite state or
   covariance (or a failed repair) is reported and the filter re-initialised, never propagated.
 
-The filter's textbook attributes (``x``, ``P``, ``Q``, ``R``, ``K``, ``y``, ``S``, ``x_prior``,
-``x_post``) keep their filterpy meaning.
+The textbook attributes (``x``, ``P``, ``Q``, ``K``, ``y``, ``S``, ``SI``, ``x_prior``,
+``P_prior``, ``x_post``, ``P_post``) keep their filterpy meaning.
 
-Compiled steps (:mod:`.fastukf`, numba): with ``compiled = True`` (the default where numba is
-available and the points are Van der Merwe's) the sigma points, the unscented moments, the
-measurement update and the hygiene run as single compiled calls; the process and measurement
-functions are still the caller's. :meth:`finish_predict` / :meth:`finish_update` turn a
-kernel's status into the same counts, reasons and re-initialisations as the numpy code, which
-stays the reference (``compiled = False``) and is what the tests compare the kernels with.
+Every step of a backend returns a status code (``OK`` or one of the failure codes below) and
+the filter turns it into the counts, reasons, repairs and re-initialisations, in one place for
+both backends. Compiled steps that do more in one call (the corner's whole prediction, its
+fused prediction and update) come in through :meth:`UnscentedFilter.predict_by`,
+:meth:`~UnscentedFilter.update_by` and :meth:`~UnscentedFilter.step_by`, whose gate threshold
+the filter sets and checks.
 """
 from __future__ import annotations
 
-from collections import Counter
 import functools
 import math
+from collections import Counter
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import MerweScaledSigmaPoints
 from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.stats import chi2
 
+from .backend import choose
+
 Array = np.ndarray
 
-try:
-    from . import fastukf as _fk
-except ImportError:          # numba unavailable: the numpy path serves
-    _fk = None
-
-#: the compiled steps can be used (numba importable)
-COMPILED = _fk is not None
+# status codes of the steps (both backends)
+OK = 0
+SIGMA_NONFINITE = 1        #: sigma points: x or P not finite (raises ValueError)
+SIGMA_NOT_PD = 2           #: sigma points: covariance not positive definite
+PROCESS_NONFINITE = 3      #: the process model returned non-finite values
+HYGIENE_NONFINITE = 4      #: non-finite state or covariance after the step
+HYGIENE_REPAIR = 5         #: Cholesky of the symmetrised P failed: repair it (eigh)
+MEAS_NONFINITE = 6         #: the measurement model returned non-finite values
+SINGULAR_S = 7             #: singular innovation covariance
+GATED = 8                  #: innovation gate
 
 
 @dataclass(frozen=True)
 class UpdateResult:
+    """Outcome of one measurement update: used or not, its NIS, and why not."""
+
     accepted: bool
     nis: float
     reason: str = ""
 
 
+@dataclass(frozen=True)
+class GateRecovery:
+    """After ``after`` consecutive gated samples of a recovering channel the filter has lost
+    track (an impulse larger than its model), not met an outlier: P is scaled by ``inflation``
+    (per-state variance factors, ``P * sqrt(f) sqrt(f)'``) and the sample taken with the
+    ``frozen`` states not corrected."""
+
+    after: int
+    inflation: tuple[float, ...]
+    frozen: tuple[int, ...] = ()
+
+
 @functools.lru_cache(maxsize=None)
-def _chi2_ppf(q: float, dof: int) -> float:
-    """``chi2.ppf(q, dof)``, computed once per (q, dof): it is the gate of every update."""
+def gate_threshold(q: float, dof: int) -> float:
+    """``chi2.ppf(q, dof)``, computed once per (q, dof): the gate of every update."""
     return float(chi2.ppf(q, dof))
+
+
+def moments(Y: Array, Wm: Array, Wc: Array) -> tuple[Array, Array]:
+    """The unscented transform's moments of transformed sigma points ``Y (N, k)``: the
+    weighted mean ``Wm @ Y`` and covariance ``sum_i Wc_i (Y_i - mean)(Y_i - mean)'``. The one
+    numpy home of the moments (the compiled twin is :func:`~.fastukf._moments`)."""
+    mean = Wm @ Y
+    d = Y - mean
+    return mean, (d.T * Wc) @ d
 
 
 class _MerwePoints(MerweScaledSigmaPoints):
@@ -67,7 +101,7 @@ class _MerwePoints(MerweScaledSigmaPoints):
     filterpy computes ``U = scipy.linalg.cholesky((lambda + n) P)`` (LAPACK ``dpotrf``, upper,
     other triangle zeroed) and rows ``x - (-U[k])``, ``x - U[k]``; this calls the same LAPACK
     routine directly and fills the rows in two vectorised subtractions, which gives the same
-    floats bit for bit (``test_ukf`` checks it), in about a third of the time.
+    floats bit for bit (``test_fastoutputs`` checks it), in about a third of the time.
     """
 
     def sigma_points(self, x, P):  # type: ignore[override]
@@ -96,105 +130,188 @@ def sigma_points(n: int, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0
     return _MerwePoints(n, alpha=alpha, beta=beta, kappa=kappa)
 
 
-class UnscentedFilter(UnscentedKalmanFilter):
-    def __init__(self, dim_x: int, fx_batch: Callable[..., Array], x0: Array, P0: Array, Q: Array,
-                 gate: float = 0.9999, points: MerweScaledSigmaPoints | None = None):
-        pts = points or sigma_points(dim_x)
-        super().__init__(dim_x=dim_x, dim_z=1, dt=1.0, hx=lambda x: x[:1], fx=lambda x, dt: x, points=pts)
+# ---------------------------------------------------------------------------------------------
+# packed gain and posterior attributes (both backends hand them over as one array)
+# ---------------------------------------------------------------------------------------------
+def unpack_aux(aux: Array, n: int, m: int) -> tuple[Array, Array, Array, Array]:
+    """K (n, m), y (m,), S (m, m), SI (m, m) of an update's packed ``aux``."""
+    k = n * m
+    return (aux[:k].reshape(n, m), aux[k:k + m], aux[k + m:k + m + m * m].reshape(m, m),
+            aux[k + m + m * m:k + m + 2 * m * m].reshape(m, m))
+
+
+def unpack(pack: Array, n: int, m: int, group: str) -> tuple[Array, ...]:
+    """Views of a fused step's pack (:func:`~.fastukf.step_corner`): group "prior" (x_prior,
+    P_prior), "post" (x_post, P_post) or "gain" (K, y, S, SI)."""
+    if group == "prior":
+        return pack[:n], pack[n:n + n * n].reshape(n, n)
+    if group == "post":
+        q = n + n * n
+        return pack[q:q + n], pack[q + n:q + n + n * n].reshape(n, n)
+    return unpack_aux(pack[2 * n + 2 * n * n:], n, m)
+
+
+# ---------------------------------------------------------------------------------------------
+# the reference steps
+# ---------------------------------------------------------------------------------------------
+class NumpySteps:
+    """The filter's generic steps in numpy (the reference), each returning a status code."""
+
+    name = "numpy"
+
+    def __init__(self, points: MerweScaledSigmaPoints):
+        self.points = points
+        self.Wm, self.Wc = points.Wm, points.Wc
+        n = points.n
+        lam = points.alpha**2 * (n + points.kappa) - n
+        self.c_redraw = float(np.sqrt(lam + n))
+
+    def sigma_points(self, x: Array, P: Array) -> tuple[int, Array | None]:
+        """(status, sigma points of (x, P))."""
+        try:
+            return OK, self.points.sigma_points(x, P)
+        except np.linalg.LinAlgError:
+            return SIGMA_NOT_PD, None
+        except ValueError:
+            return SIGMA_NONFINITE, None
+
+    def hygiene(self, x: Array, P: Array) -> tuple[int, Array, Array, Array | None]:
+        """Finite check, P symmetrised, Cholesky, the redrawn sigma points: (status, x, P, sigmas);
+        HYGIENE_REPAIR leaves the symmetrised P for the filter's repair."""
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+            return HYGIENE_NONFINITE, x, P, None
+        P = 0.5 * (P + P.T)
+        try:
+            L = np.linalg.cholesky(P)
+        except np.linalg.LinAlgError:
+            return HYGIENE_REPAIR, x, P, None
+        U = self.c_redraw * L.T
+        return OK, x, P, np.vstack([x[None, :], x + U, x - U])
+
+    def predict_moments(self, sigmas_f: Array, Q: Array) -> tuple[int, Any, Any, Any]:
+        """After propagation: (status, x, P, redrawn sigmas)."""
+        if not np.all(np.isfinite(sigmas_f)):
+            return PROCESS_NONFINITE, None, None, None
+        x, P = moments(sigmas_f, self.Wm, self.Wc)
+        return self.hygiene(x, P + Q)
+
+    def update(self, sigmas_f: Array, x: Array, P: Array, sig_h: Array, z: Array, R: Array, thr: float,
+               fthr: float, frozen: Array, freeze_idx: Array) -> tuple[int, float, Any, Any, Any, Any]:
+        """The gated update after the measurement function: (status, nis, x, P, sigmas, aux),
+        aux = K, y, S, SI packed (:func:`unpack_aux`). ``thr``: the gate; ``fthr``: the NIS
+        above which ``freeze_idx`` are frozen too; ``frozen``, ``freeze_idx``: boolean masks."""
+        nan = float("nan")
+        if not np.all(np.isfinite(sig_h)):
+            return MEAS_NONFINITE, nan, None, None, None, None
+        zp, S = moments(sig_h, self.Wm, self.Wc)
+        S = S + R
+        dz = sig_h - zp
+        dx = sigmas_f - x
+        Pxz = (dx.T * self.Wc) @ dz
+        y = z - zp
+        if S.shape == (1, 1):           # one measurement: a scalar division
+            if not S[0, 0] > 0.0:
+                return SINGULAR_S, nan, None, None, None, None
+            SI = 1.0 / S
+        else:
+            try:
+                SI = np.linalg.inv(S)
+            except np.linalg.LinAlgError:
+                return SINGULAR_S, nan, None, None, None, None
+        nis = float(y @ SI @ y)
+        if nis > thr:
+            return GATED, nis, None, None, None, None
+        K = Pxz @ SI
+        mask = frozen | freeze_idx if nis > fthr else frozen
+        if mask.any():
+            K[mask, :] = 0.0
+            P = P - K @ Pxz.T - Pxz @ K.T + K @ S @ K.T
+        else:
+            P = P - K @ S @ K.T
+        x = x + K @ y
+        aux = np.concatenate([K.ravel(), y, S.ravel(), SI.ravel()])
+        st, x, P, sig = self.hygiene(x, P)
+        return st, nis, x, P, sig, aux
+
+    def update_states(self, sigmas_f: Array, x: Array, P: Array, m: int, z: Array, R: Array, thr: float,
+                      fthr: float, frozen: Array, freeze_idx: Array) -> tuple[int, float, Any, Any, Any, Any]:
+        """:meth:`update` for a measurement of the first m states (``hx = X[:, :m]``)."""
+        return self.update(sigmas_f, x, P, sigmas_f[:, :m], z, R, thr, fthr, frozen, freeze_idx)
+
+
+def make_steps(points: MerweScaledSigmaPoints, backend: str | None = None):
+    """The generic steps of the backend :func:`~.backend.choose` picks."""
+    if choose(backend) == "numba":
+        from .fastukf import NumbaSteps
+        return NumbaSteps(points)
+    return NumpySteps(points)
+
+
+# ---------------------------------------------------------------------------------------------
+class UnscentedFilter:
+    """The gated, self-repairing UKF (see the module docstring).
+
+    ``fx_batch(sigmas (N, n), dt, **fx_args) -> (N, n)``: the process model of :meth:`predict`;
+    ``gate``: chi-square probability of the innovation gate, in (0, 1); ``recovery``: the
+    policy of channels that recover from a lock-out (None: none); ``backend``: "numpy",
+    "numba" or None (:func:`~.backend.choose`).
+    """
+
+    def __init__(self, dim_x: int, fx_batch: Callable[..., Array] | None, x0: Array, P0: Array, Q: Array,
+                 gate: float = 0.9999, points: MerweScaledSigmaPoints | None = None,
+                 recovery: GateRecovery | None = None, backend: str | None = None):
+        if not 0.0 < gate < 1.0:
+            raise ValueError(f"gate must be a probability in (0, 1), got {gate!r}")
+        self.dim_x = dim_x
+        self.points = points or sigma_points(dim_x)
+        if not isinstance(self.points, MerweScaledSigmaPoints) or self.points.n != dim_x:
+            raise ValueError("points must be MerweScaledSigmaPoints of the state dimension")
+        self.steps = make_steps(self.points, backend)
+        #: the backend of the steps, "numpy" or "numba"
+        self.backend: str = self.steps.name
+        self.Wm, self.Wc = self.points.Wm, self.points.Wc
+        pts = self.points
+        #: the factors of MerweScaledSigmaPoints.sigma_points and of the redrawn points
+        self.scale_sq = float(pts.alpha**2 * (dim_x + pts.kappa))
+        self.c_redraw = self.steps.c_redraw
         self.fx_batch = fx_batch
         self.x0 = np.array(x0, float)
         self.P0 = np.array(P0, float)
         self.Q = np.array(Q, float)
         self.gate = gate
+        self.recovery = recovery
+        self._recovery_scale = (None if recovery is None else
+                                np.outer(np.sqrt(np.asarray(recovery.inflation, float)),
+                                         np.sqrt(np.asarray(recovery.inflation, float))))
         self.counts: Counter[str] = Counter()
-        self._gate_cache: dict[tuple[float, int], float] = {}
         self.events: list[str] = []
-        merwe = isinstance(pts, MerweScaledSigmaPoints)
-        #: run the steps through the compiled kernels (:mod:`.fastukf`); False: numpy reference
-        self.compiled = COMPILED and merwe
-        if merwe:
-            # the factors of MerweScaledSigmaPoints.sigma_points and _sigmas_from_chol
-            self.scale_sq = float(pts.alpha**2 * (dim_x + pts.kappa))
-            lam = pts.alpha**2 * (dim_x + pts.kappa) - dim_x
-            self.c_redraw = float(np.sqrt(lam + dim_x))
         self._masks: dict[tuple[int, ...], Array] = {}
+        # the last update's gain, innovation and its covariance (filterpy's initial values)
+        self.K, self.y = np.zeros((dim_x, 1)), np.zeros(1)
+        self.S, self.SI = np.zeros((1, 1)), np.zeros((1, 1))
         self.reset()
 
     # -- lifecycle ---------------------------------------------------------------------------
     def reset(self, x0: Array | None = None, P0: Array | None = None) -> None:
+        """Start again from (x0, P0) (default: the configured prior); the gate-recovery count
+        starts again too."""
+        self._restart(x0, P0)
+        self._gated = 0
+
+    def _restart(self, x0: Array | None = None, P0: Array | None = None) -> None:
         self.x = np.array(self.x0 if x0 is None else x0, float)
         self.P = np.array(self.P0 if P0 is None else P0, float)
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
-        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f = self.points.sigma_points(self.x, self.P)
 
     def _reinit(self, why: str) -> None:
         self.counts[f"reinit:{why}"] += 1
         self.events.append(why)
-        self.reset()
+        self._restart()
 
-    # -- predict -------------------------------------------------------------------------------
-    def compute_process_sigmas(self, dt: float, fx=None, **fx_args) -> None:
-        sigmas = self.points_fn.sigma_points(self.x, self.P)
-        self.sigmas_f = np.asarray(self.fx_batch(sigmas, dt, **fx_args), float)
-
-    def predict(self, dt: float, Q: Array | None = None, **fx_args) -> bool:  # type: ignore[override]
-        """Propagate by dt; returns False (after re-initialising) if the prediction is unusable."""
-        if self.compiled:
-            st, sig = _fk.sigma_points(self.x, self.P, self.scale_sq)
-            if st != _fk.OK:
-                return self.finish_predict(st, self.x, self.P, sig)
-            self.sigmas_f = np.asarray(self.fx_batch(sig, dt, **fx_args), float)
-            q = np.asarray(self.Q if Q is None else Q, float)
-            return self.finish_predict(*_fk.predict_moments(np.ascontiguousarray(self.sigmas_f), self.Wm,
-                                                            self.Wc, q, self.c_redraw))
-        try:
-            self.compute_process_sigmas(dt, **fx_args)
-        except np.linalg.LinAlgError:
-            self._reinit("sigma points: covariance not positive definite")
-            return False
-        if not np.all(np.isfinite(self.sigmas_f)):
-            self._reinit("process model returned non-finite values")
-            return False
-        q = self.Q if Q is None else Q
-        self.x = self.Wm @ self.sigmas_f
-        dx = self.sigmas_f - self.x
-        self.P = (dx.T * self.Wc) @ dx + q
-        if not self._hygiene():
-            return False
-        # redraw the sigma points from the prior so the update sees the process noise too
-        # (exact on linear models; filterpy reuses the propagated points)
-        self.sigmas_f = self._sigmas_from_chol()
-        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
-        return True
-
-    def finish_predict(self, status: int, x: Array, P: Array, sigmas: Array) -> bool:
-        """Take the result of a compiled prediction (:mod:`.fastukf`): the reference's counts,
-        re-initialisations and repairs for its status; True if the prediction is usable."""
-        if status != 0:
-            if status == _fk.SIGMA_NONFINITE:         # the reference raises here too
-                raise ValueError("array must not contain infs or NaNs")
-            if status == _fk.SIGMA_NOT_PD:
-                self._reinit("sigma points: covariance not positive definite")
-                return False
-            if status == _fk.PROCESS_NONFINITE:
-                self._reinit("process model returned non-finite values")
-                return False
-            self.x, self.P = x, P
-            if status == _fk.HYGIENE_NONFINITE:
-                self._reinit("non-finite state or covariance")
-                return False
-            if not self._repair():                  # HYGIENE_REPAIR
-                return False
-            sigmas = self._sigmas_from_chol()
-        else:
-            self.x, self.P = x, P
-        self.sigmas_f = sigmas
-        self.x_prior, self.P_prior = x.copy(), self.P.copy()
-        return True
-
-    # The filterpy attributes x_prior, P_prior, x_post, P_post, K, y, S, SI: the compiled steps
-    # hand them over packed, one array per step, unpacked (as views) when first read.
+    # The filterpy attributes x_prior, P_prior, x_post, P_post, K, y, S, SI: the steps hand
+    # them over packed, one array per step, unpacked (as views) when first read.
     _GROUPS = {"x_prior": "prior", "P_prior": "prior", "x_post": "post", "P_post": "post",
                "K": "gain", "y": "gain", "S": "gain", "SI": "gain"}
     _MEMBERS = {"prior": ("x_prior", "P_prior"), "post": ("x_post", "P_post"), "gain": ("K", "y", "S", "SI")}
@@ -206,7 +323,7 @@ class UnscentedFilter(UnscentedKalmanFilter):
         if pend is not None:
             d["_pend_" + group] = None
             arr, m, packed = pend
-            vals = _fk.unpack(arr, self._dim_x, m, group) if packed else _fk.unpack_aux(arr, self._dim_x, m)
+            vals = unpack(arr, self.dim_x, m, group) if packed else unpack_aux(arr, self.dim_x, m)
             for member, v in zip(self._MEMBERS[group], vals):
                 d["_v_" + member] = v
         return d["_v_" + name]
@@ -218,8 +335,6 @@ class UnscentedFilter(UnscentedKalmanFilter):
         d["_v_" + name] = value
 
     def _pending(self, group: str, arr: Array, m: int = 0, packed: bool = True) -> None:
-        """Publish a group of attributes from ``step_corner``'s pack (``packed``) or from an
-        update's K, y, S, SI array; unpacked when read."""
         self.__dict__["_pend_" + group] = (arr, m, packed)
 
     x_prior = property(lambda self: self._lazy_get("x_prior"), lambda self, v: self._lazy_set("x_prior", v))
@@ -231,168 +346,208 @@ class UnscentedFilter(UnscentedKalmanFilter):
     S = property(lambda self: self._lazy_get("S"), lambda self, v: self._lazy_set("S", v))
     SI = property(lambda self: self._lazy_get("SI"), lambda self, v: self._lazy_set("SI", v))
 
-    def finish_step(self, z: Array, status: int, nis: float, x: Array, P: Array, sigmas: Array,
-                    pack: Array) -> UpdateResult:
-        """Take the result of a fused compiled prediction (whose status was OK) and update
-        (:func:`.fastukf.step_corner`): the prior, then the update as :meth:`finish_update`."""
-        self._pending("prior", pack)
-        self.x, self.P, self.sigmas_f = x, P, sigmas      # the prior, if the update is rejected
-        return self.finish_update(z, status, nis, x, P, sigmas, pack, packed=True)
+    # -- predict -------------------------------------------------------------------------------
+    def predict(self, dt: float, Q: Array | None = None, **fx_args) -> bool:
+        """Propagate by dt through ``fx_batch``; False (after re-initialising) if the prediction
+        is unusable. Raises ValueError where x or P is not finite (no sigma points exist)."""
+        st, sig = self.steps.sigma_points(self.x, self.P)
+        if st != OK:
+            return self._take_prediction(st, self.x, self.P, sig)
+        assert self.fx_batch is not None, "this filter has no process model: use predict_by"
+        self.sigmas_f = np.asarray(self.fx_batch(sig, dt, **fx_args), float)
+        q = np.asarray(self.Q if Q is None else Q, float)
+        return self._take_prediction(*self.steps.predict_moments(np.ascontiguousarray(self.sigmas_f), q))
+
+    def predict_by(self, kernel: Callable[..., tuple], *args: Any) -> bool:
+        """A whole prediction in one call, ``kernel(x, P, Wm, Wc, scale_sq, c_redraw, *args)
+        -> (status, x, P, sigmas)`` (e.g. :func:`~.fastukf.predict_corner`); as :meth:`predict`."""
+        return self._take_prediction(*kernel(self.x, self.P, self.Wm, self.Wc, self.scale_sq, self.c_redraw,
+                                             *args))
+
+    def _take_prediction(self, status: int, x: Array, P: Array, sigmas: Array | None) -> bool:
+        """A step's prediction: the counts, re-initialisations and repairs for its status; True
+        if the prediction is usable."""
+        if status != OK:
+            if status == SIGMA_NONFINITE:
+                raise ValueError("array must not contain infs or NaNs")
+            if status == SIGMA_NOT_PD:
+                self._reinit("sigma points: covariance not positive definite")
+                return False
+            if status == PROCESS_NONFINITE:
+                self._reinit("process model returned non-finite values")
+                return False
+            self.x, self.P = x, P
+            if status == HYGIENE_NONFINITE:
+                self._reinit("non-finite state or covariance")
+                return False
+            if not self._repair():                  # HYGIENE_REPAIR
+                return False
+            sigmas = self._sigmas_from_chol()
+        else:
+            self.x, self.P = x, P
+        self.sigmas_f = sigmas
+        self.x_prior, self.P_prior = x.copy(), self.P.copy()
+        return True
 
     # -- update --------------------------------------------------------------------------------
     def _mask(self, idx: tuple[int, ...]) -> Array:
         m = self._masks.get(idx)
         if m is None:
-            m = np.zeros(self.x.size, np.bool_)
+            m = np.zeros(self.dim_x, np.bool_)
             m[list(idx)] = True
             m = self._masks[idx] = m
         return m
 
-    def update_states(self, z: Array, R: Array, m: int, gate: bool = True, frozen: tuple[int, ...] = (),
-                      freeze_above: tuple[float, tuple[int, ...]] | None = None) -> UpdateResult:
-        """:meth:`update_with` for a measurement of the first ``m`` states (``hx = X[:, :m]``),
-        in one compiled call where :attr:`compiled`."""
-        if not (self.compiled and m <= 2):
-            return self.update_with(z, R, lambda X: X[:, :m], gate=gate, frozen=frozen, freeze_above=freeze_above)
+    def _freeze(self, frozen: tuple[int, ...], freeze_above: tuple[float, tuple[int, ...]] | None
+                ) -> tuple[Array, float, Array]:
+        if freeze_above is None:
+            return self._mask(tuple(frozen)), math.inf, self._mask(())
+        return self._mask(tuple(frozen)), float(freeze_above[0]), self._mask(tuple(freeze_above[1]))
+
+    @staticmethod
+    def _finite_z(z: Any) -> Array | None:
         z = np.atleast_1d(np.asarray(z, float))
-        if z.size != m:
-            raise ValueError(f"measurement of {m} states with {z.size} values")
         for v in z:
             if not math.isfinite(v):
-                self.counts["rejected:non-finite measurement"] += 1
-                return UpdateResult(False, float("nan"), "non-finite measurement")
-        thr = _chi2_ppf(self.gate, m) if gate else math.inf
-        if freeze_above is None:
-            fthr, fidx = math.inf, ()
-        else:
-            fthr, fidx = float(freeze_above[0]), tuple(freeze_above[1])
-        res = _fk.update_states(self.sigmas_f, self.x, self.P, self.Wm, self.Wc, m, z,
-                                np.asarray(R, float).reshape(m, m), thr, fthr, self._mask(tuple(frozen)),
-                                self._mask(fidx), self.c_redraw)
-        return self.finish_update(z, *res)
+                return None
+        return z
 
-    def finish_update(self, z: Array, status: int, nis: float, x: Array, P: Array, sigmas: Array,
-                      aux: Array, packed: bool = False) -> UpdateResult:
-        """Take the result of a compiled update (:mod:`.fastukf`): the reference's counts,
-        reasons, re-initialisations and repairs for its status. ``aux``: the update's K, y, S,
-        SI (``packed``: :func:`.fastukf.step_corner`'s pack, x_post and P_post included)."""
-        if status != 0:
-            if status == _fk.MEAS_NONFINITE:
-                self.counts["rejected:measurement model non-finite"] += 1
-                return UpdateResult(False, float("nan"), "measurement model non-finite")
-            if status == _fk.SINGULAR_S:
-                self.counts["rejected:singular innovation covariance"] += 1
-                return UpdateResult(False, float("nan"), "singular innovation covariance")
-            if status == _fk.GATED:
-                self.counts["rejected:innovation gate"] += 1
-                return UpdateResult(False, nis, "innovation gate")
-        self.P, self.x = P, x
-        self._pending("gain", aux, z.size, packed)
-        self.z = z
-        if status != 0:
-            if status == _fk.HYGIENE_NONFINITE:
-                self._reinit("non-finite state or covariance")
-                return UpdateResult(False, nis, "re-initialised")
-            if not self._repair():                  # HYGIENE_REPAIR
-                return UpdateResult(False, nis, "re-initialised")
-            sigmas = self._sigmas_from_chol()
-        self.sigmas_f = sigmas
-        if status == 0 and packed:
-            self._pending("post", aux)
-        else:
-            self.x_post, self.P_post = x.copy(), self.P.copy()
-        self.counts["accepted"] += 1
-        return UpdateResult(True, nis)
+    def _non_finite_z(self) -> UpdateResult:
+        self.counts["rejected:non-finite measurement"] += 1
+        return UpdateResult(False, float("nan"), "non-finite measurement")
 
-    def update_with(self, z: Array, R: Array, hx_batch: Callable[[Array], Array],
-                    gate: bool = True, frozen: tuple[int, ...] = (),
+    def update_with(self, z: Array, R: Array, hx_batch: Callable[[Array], Array], frozen: tuple[int, ...] = (),
                     freeze_above: tuple[float, tuple[int, ...]] | None = None) -> UpdateResult:
-        """Measurement update with ``hx_batch(sigmas (N, n)) -> (N, m)``; gated by NIS.
+        """Gated measurement update with ``hx_batch(sigmas (N, n)) -> (N, m)``.
 
         ``frozen`` state indices are not corrected by this measurement (Schmidt "consider"
         states): their gain rows are zero, and P is updated with the form valid for any gain,
         P - K Pxz' - Pxz K' + K S K'. ``freeze_above = (nis, indices)`` also freezes those
         states when this very innovation's NIS exceeds ``nis`` (decided before correcting).
         """
-        z = np.atleast_1d(np.asarray(z, float))
-        if not np.all(np.isfinite(z)):
-            self.counts["rejected:non-finite measurement"] += 1
-            return UpdateResult(False, float("nan"), "non-finite measurement")
+        zf = self._finite_z(z)
+        if zf is None:
+            return self._non_finite_z()
         sig_h = np.atleast_2d(np.asarray(hx_batch(self.sigmas_f), float))
-        if sig_h.shape != (self.sigmas_f.shape[0], z.size):
+        if sig_h.shape != (self.sigmas_f.shape[0], zf.size):
             raise ValueError(f"measurement function returned {sig_h.shape}, expected "
-                             f"({self.sigmas_f.shape[0]}, {z.size})")
-        if self.compiled and z.size <= 2:
-            if freeze_above is None:
-                fthr, fidx = math.inf, ()
-            else:
-                fthr, fidx = float(freeze_above[0]), tuple(freeze_above[1])
-            res = _fk.update(self.sigmas_f, self.x, self.P, self.Wm, self.Wc, np.ascontiguousarray(sig_h), z,
-                             np.asarray(np.atleast_2d(R), float).reshape(z.size, z.size),
-                             _chi2_ppf(self.gate, z.size) if gate else math.inf, fthr,
-                             self._mask(tuple(frozen)), self._mask(fidx), self.c_redraw)
-            return self.finish_update(z, *res)
-        if not np.all(np.isfinite(sig_h)):
-            self.counts["rejected:measurement model non-finite"] += 1
-            return UpdateResult(False, float("nan"), "measurement model non-finite")
-        zp = self.Wm @ sig_h
-        dz = sig_h - zp
-        S = (dz.T * self.Wc) @ dz + np.atleast_2d(R)
-        dx = self.sigmas_f - self.x
-        Pxz = (dx.T * self.Wc) @ dz
-        y = z - zp
-        if S.shape == (1, 1):           # one measurement: a scalar division
-            if not S[0, 0] > 0.0:
+                             f"({self.sigmas_f.shape[0]}, {zf.size})")
+        R = np.asarray(np.atleast_2d(R), float).reshape(zf.size, zf.size)
+        thr = gate_threshold(self.gate, zf.size)
+        fr, fthr, fidx = self._freeze(frozen, freeze_above)
+        res = self.steps.update(self.sigmas_f, self.x, self.P, np.ascontiguousarray(sig_h), zf, R, thr, fthr,
+                                fr, fidx)
+        return self._take_update(zf, thr, *res)
+
+    def update_states(self, z: Array, R: Array, m: int, frozen: tuple[int, ...] = (),
+                      freeze_above: tuple[float, tuple[int, ...]] | None = None,
+                      recover: bool = False) -> UpdateResult:
+        """:meth:`update_with` for a measurement of the first ``m`` states (``hx = X[:, :m]``).
+        ``recover``: this channel takes part in the :class:`GateRecovery`."""
+        zf = self._finite_z(z)
+        if zf is None:
+            return self._non_finite_z()
+        if zf.size != m:
+            raise ValueError(f"measurement of {m} states with {zf.size} values")
+        R = np.asarray(R, float).reshape(m, m)
+        thr = gate_threshold(self.gate, m)
+        fr, fthr, fidx = self._freeze(frozen, freeze_above)
+        res = self._take_update(zf, thr, *self.steps.update_states(self.sigmas_f, self.x, self.P, m, zf, R, thr,
+                                                                   fthr, fr, fidx))
+        return self._recovered(zf, R, m, res) if recover else res
+
+    def update_by(self, kernel: Callable[..., tuple], z: Array, R: Array, *args: Any,
+                  frozen: tuple[int, ...] = ()) -> UpdateResult:
+        """A measurement function and the gated update in one call, ``kernel(sigmas_f, x, P, Wm,
+        Wc, c_redraw, gate, freeze_nis, frozen, freeze_idx, z, R, *args) -> (status, nis, x, P,
+        sigmas, aux)`` (e.g. :func:`~.fastukf.update_member_force`); the gate is this filter's."""
+        zf = self._finite_z(z)
+        if zf is None:
+            return self._non_finite_z()
+        R = np.asarray(R, float).reshape(zf.size, zf.size)
+        thr = gate_threshold(self.gate, zf.size)
+        fr = self._mask(tuple(frozen))
+        res = kernel(self.sigmas_f, self.x, self.P, self.Wm, self.Wc, self.c_redraw, thr, math.inf, fr,
+                     self._mask(()), zf, R, *args)
+        return self._take_update(zf, thr, *res)
+
+    def step_by(self, kernel: Callable[..., tuple], predict_args: tuple, z: Array, R: Array, m: int,
+                frozen: tuple[int, ...] = (), freeze_above: tuple[float, tuple[int, ...]] | None = None,
+                recover: bool = False) -> UpdateResult | None:
+        """A prediction and the update of the first ``m`` states in one call, ``kernel(x, P, Wm,
+        Wc, scale_sq, c_redraw, m, gate, freeze_nis, frozen, freeze_idx, z, R, *predict_args)
+        -> (predict status, update status, nis, x, P, sigmas, pack)`` (e.g.
+        :func:`~.fastukf.step_corner`): as :meth:`predict_by` then :meth:`update_states`.
+        None where the prediction failed (the filter was re-initialised)."""
+        zf = self._finite_z(z)
+        if zf is None or zf.size != m:
+            raise ValueError("step_by needs m finite measurement values")
+        R = np.asarray(R, float).reshape(m, m)
+        thr = gate_threshold(self.gate, m)
+        fr, fthr, fidx = self._freeze(frozen, freeze_above)
+        pst, ust, nis, x, P, sig, pack = kernel(self.x, self.P, self.Wm, self.Wc, self.scale_sq, self.c_redraw,
+                                                m, thr, fthr, fr, fidx, zf, R, *predict_args)
+        if pst != OK:
+            if not self._take_prediction(pst, x, P, sig):
+                return None
+            return self.update_states(zf, R, m, frozen, freeze_above, recover)     # repaired P
+        self._pending("prior", pack)
+        self.x, self.P, self.sigmas_f = x, P, sig      # the prior, if the update is rejected
+        res = self._take_update(zf, thr, ust, nis, x, P, sig, pack, packed=True)
+        return self._recovered(zf, R, m, res) if recover else res
+
+    def _take_update(self, z: Array, thr: float, status: int, nis: float, x: Array, P: Array, sigmas: Array,
+                     aux: Array, packed: bool = False) -> UpdateResult:
+        """A step's update: the counts, reasons, re-initialisations and repairs for its status.
+        ``aux``: the update's K, y, S, SI (``packed``: a fused step's pack, x_post and P_post
+        included). An accepted NIS above ``thr`` is rejected here too: nothing passes the gate."""
+        if status in (OK, HYGIENE_REPAIR) and not nis <= thr:
+            status = GATED
+        if status != OK:
+            if status == MEAS_NONFINITE:
+                self.counts["rejected:measurement model non-finite"] += 1
+                return UpdateResult(False, float("nan"), "measurement model non-finite")
+            if status == SINGULAR_S:
                 self.counts["rejected:singular innovation covariance"] += 1
                 return UpdateResult(False, float("nan"), "singular innovation covariance")
-            SI = 1.0 / S
-        else:
-            try:
-                SI = np.linalg.inv(S)
-            except np.linalg.LinAlgError:
-                self.counts["rejected:singular innovation covariance"] += 1
-                return UpdateResult(False, float("nan"), "singular innovation covariance")
-        nis = float(y @ SI @ y)
-        if gate and nis > _chi2_ppf(self.gate, z.size):
-            self.counts["rejected:innovation gate"] += 1
-            return UpdateResult(False, nis, "innovation gate")
-        K = Pxz @ SI
-        if freeze_above is not None and nis > freeze_above[0]:
-            frozen = tuple(sorted(set(frozen) | set(freeze_above[1])))
-        if frozen:
-            K[list(frozen), :] = 0.0
-            self.P = self.P - K @ Pxz.T - Pxz @ K.T + K @ S @ K.T
-        else:
-            self.P = self.P - K @ S @ K.T
-        self.x = self.x + K @ y
-        self.K, self.y, self.S, self.SI = K, y, S, SI
+            if status == GATED:
+                self.counts["rejected:innovation gate"] += 1
+                return UpdateResult(False, nis, "innovation gate")
+        self.P, self.x = P, x
+        self._pending("gain", aux, z.size, packed)
         self.z = z
-        # the posterior sigma points for a following update at the same time
-        if not self._hygiene():
-            return UpdateResult(False, nis, "re-initialised")
-        self.sigmas_f = self._sigmas_from_chol()
-        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        if status != OK:
+            if status == HYGIENE_NONFINITE:
+                self._reinit("non-finite state or covariance")
+                return UpdateResult(False, nis, "re-initialised")
+            if not self._repair():                  # HYGIENE_REPAIR
+                return UpdateResult(False, nis, "re-initialised")
+            sigmas = self._sigmas_from_chol()
+        self.sigmas_f = sigmas
+        if status == OK and packed:
+            self._pending("post", aux)
+        else:
+            self.x_post, self.P_post = x.copy(), self.P.copy()
         self.counts["accepted"] += 1
         return UpdateResult(True, nis)
 
-    def _gate_threshold(self, m: int) -> float:
-        key = (self.gate, m)
-        if key not in self._gate_cache:
-            self._gate_cache[key] = float(chi2.ppf(self.gate, m))
-        return self._gate_cache[key]
+    def _recovered(self, z: Array, R: Array, m: int, res: UpdateResult) -> UpdateResult:
+        """The :class:`GateRecovery` of a recovering channel, after its update ``res``."""
+        rec = self.recovery
+        if rec is not None and not res.accepted and res.reason == "innovation gate":
+            self._gated += 1
+            if self._gated >= rec.after:
+                self.counts["gate recovery: covariance inflated"] += 1
+                self.P = self.P * self._recovery_scale
+                self.sigmas_f = self.draw_sigmas()
+                fr = self._mask(tuple(rec.frozen))
+                res = self._take_update(z, math.inf, *self.steps.update_states(
+                    self.sigmas_f, self.x, self.P, m, z, R, math.inf, math.inf, fr, self._mask(())))
+        if res.accepted:
+            self._gated = 0
+        return res
 
     # -- covariance hygiene --------------------------------------------------------------------
-    def _hygiene(self) -> bool:
-        if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.P))):
-            self._reinit("non-finite state or covariance")
-            return False
-        self.P = 0.5 * (self.P + self.P.T)
-        try:
-            self._chol = np.linalg.cholesky(self.P)
-        except np.linalg.LinAlgError:
-            return self._repair()
-        return True
-
     def _repair(self) -> bool:
         """A symmetric P whose Cholesky failed: clip its eigenvalues (counted), or re-initialise."""
         w, v = np.linalg.eigh(self.P)
@@ -408,31 +563,16 @@ class UnscentedFilter(UnscentedKalmanFilter):
         return True
 
     def draw_sigmas(self) -> Array:
-        """Sigma points of the current (x, P), as ``points_fn.sigma_points`` (which raises
-        ValueError on a non-finite and LinAlgError on a non-positive-definite P)."""
-        if not self.compiled:
-            return self.points_fn.sigma_points(self.x, self.P)
-        st, sig = _fk.sigma_points(self.x, self.P, self.scale_sq)
-        if st == _fk.SIGMA_NONFINITE:
+        """Sigma points of the current (x, P). Raises ValueError on a non-finite and
+        LinAlgError on a non-positive-definite P."""
+        st, sig = self.steps.sigma_points(self.x, self.P)
+        if st == SIGMA_NONFINITE:
             raise ValueError("array must not contain infs or NaNs")
-        if st == _fk.SIGMA_NOT_PD:
+        if st == SIGMA_NOT_PD:
             raise np.linalg.LinAlgError("covariance is not positive definite")
         return sig
 
     def _sigmas_from_chol(self) -> Array:
-        """Sigma points of (x, P) from the Cholesky factor the hygiene check just computed."""
-        pts = self.points_fn
-        n = pts.n
-        lam = pts.alpha**2 * (n + pts.kappa) - n
-        U = np.sqrt(lam + n) * self._chol.T
+        """Sigma points of (x, P) from the Cholesky factor the repair just computed."""
+        U = self.c_redraw * self._chol.T
         return np.vstack([self.x[None, :], self.x + U, self.x - U])
-
-    def transform(self, fn: Callable[[Array], Array]) -> tuple[Array, Array]:
-        """Mean and covariance of ``fn(sigmas) -> (N, k)`` over the current x, P (unscented)."""
-        sig = self.points_fn.sigma_points(self.x, self.P)
-        out = np.asarray(fn(sig), float)
-        if out.ndim == 1:
-            out = out[:, None]
-        mean = self.Wm @ out
-        d = out - mean
-        return mean, (d.T * self.Wc) @ d

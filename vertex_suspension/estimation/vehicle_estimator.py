@@ -20,44 +20,19 @@ import math
 from collections import Counter
 from itertools import repeat
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from ..model.dynamics import CornerModel
-from ..interfaces import CORNER_NAMES, FORCE_QUANTITIES, STATE_QUANTITIES, TOPICS
+from ..interfaces import CORNER_NAMES, TOPICS
 from ..model.params import VertexConfig
 from . import admission as A
-from .corner import OUTPUTS
-from .margins import MARGINS, MarginSettings, corner_margins
+from . import frames as F
+from .margins import MarginSettings, margin_limits
 from .pipeline import CornerPipeline, PipelineSettings
 from .vehicle import VehicleGeometry
 
-
-
-_N_EST, _N_FORCE, _N_MARGIN = len(STATE_QUANTITIES), len(FORCE_QUANTITIES), len(MARGINS)
-_PER_CORNER = _N_EST + _N_FORCE + _N_MARGIN + 1
-
-
-def _corner_reference(est, t: float, ok: bool, j: int, nc: int, V: np.ndarray, SG: np.ndarray,
-                      VALID: np.ndarray, settings: MarginSettings) -> bool:
-    """Corner j's entries of the frame buffers by the numpy reference: ``predicted(t)``,
-    ``_estimate`` and ``corner_margins`` on that one prediction. False: no estimate."""
-    pred = est.predicted(t)
-    if pred is None:
-        return False
-    e = est._estimate(t, *pred)
-    e0, f0 = _N_EST * j, _N_EST * nc + _N_FORCE * j
-    m0, r0 = (_N_EST + _N_FORCE) * nc + _N_MARGIN * j, (_N_EST + _N_FORCE + _N_MARGIN) * nc + j
-    for base, qs in ((e0, STATE_QUANTITIES), (f0, FORCE_QUANTITIES)):
-        for k, q in enumerate(qs):
-            V[base + k], SG[base + k], VALID[base + k] = e.values[q], e.sigmas[q], ok
-    V[r0], VALID[r0] = float(e.regime), ok
-    m = corner_margins(est, t, settings, pred=pred)
-    if m is not None:
-        for k, q in enumerate(MARGINS):
-            V[m0 + k], SG[m0 + k], VALID[m0 + k] = m.values[q], m.sigmas[q], ok and m.valid[q]
-    return True
 
 
 @dataclass
@@ -86,9 +61,13 @@ class VehicleSettings:
 
 
 class VehicleEstimator:
+    """The rover's estimator (see the module docstring). ``backend``: "numpy", "numba" or None
+    (:func:`~.backend.choose`), for every corner filter and the vehicle geometry."""
+
     def __init__(self, config: VertexConfig, settings: VehicleSettings | None = None,
-                 corners: Sequence[str] | None = None):
+                 corners: Sequence[str] | None = None, backend: str | None = None):
         self.config = config
+        self.backend = backend
         self.settings = settings or VehicleSettings()
         self.corner_names = [c for c in (corners or CORNER_NAMES) if c in config.corners]
         self.counts: Counter[str] = Counter()
@@ -101,7 +80,7 @@ class VehicleEstimator:
     # -- lifecycle -------------------------------------------------------------------------------
     def _build(self) -> None:
         s = self.settings
-        self.pipelines = {c: CornerPipeline(CornerModel(self.config.corner(c)), s.pipeline)
+        self.pipelines = {c: CornerPipeline(CornerModel(self.config.corner(c)), s.pipeline, self.backend)
                           for c in self.corner_names}
         self._epoch: int | None = None
         adm = s.admission if s.admission.time_jump == s.time_jump else \
@@ -116,24 +95,21 @@ class VehicleEstimator:
         """The constant parts of the frames: names, buffer spans, margin limits."""
         cs = self.corner_names
         nc = len(cs)
-        self._names = {"estimates": [f"{c}/{q}" for c in cs for q in STATE_QUANTITIES],
-                       "forces": [f"{c}/{q}" for c in cs for q in FORCE_QUANTITIES],
-                       "margins": [f"{c}/{q}" for c in cs for q in MARGINS],
-                       "regime": [f"{c}/regime" for c in cs]}
-        ends = np.cumsum([0, _N_EST * nc, _N_FORCE * nc, _N_MARGIN * nc, nc])
-        self._spans = [(int(ends[k]), int(ends[k + 1])) for k in range(4)]
-        self._sg_template = np.full(_PER_CORNER * nc, np.nan)
-        self._sg_template[self._spans[3][0]:] = 0.0          # the regime's sigma is 0
+        self._names = F.names(cs)
+        self._spans = F.spans(nc)
+        self._dest = F.destinations(nc)
+        self._size = self._spans[-1][1]
+        self._theta_at = self._dest[:, F.ROW.index("theta")].tolist()
+        self._sg_template = np.full(self._size, np.nan)
+        self._sg_template[self._dest[:, F.REGIME]] = 0.0          # the regime's sigma is 0
         self._mset_of = None                                   # margin limits, from settings.margins
         #: the corners' constant vehicle geometry (tip-over margin, load shares)
-        self.vehicle_geometry = VehicleGeometry({c: self.config.corner(c) for c in cs})
+        self.vehicle_geometry = VehicleGeometry({c: self.config.corner(c) for c in cs}, self.backend)
         self._vehicle_names = ["vehicle/tipover_margin"] + [f"vehicle/load_share/{c}" for c in cs]
         self._theta_mid = {c: float(np.mean(self.config.corner(c).rover.swingarm_range)) for c in cs}
         # each buffer entry's corner and quantity: the physical range an output must lie in to
         # be valid (:class:`.admission.Plausibility`)
-        layout = ([(j, q) for j in range(nc) for q in STATE_QUANTITIES]
-                  + [(j, q) for j in range(nc) for q in FORCE_QUANTITIES]
-                  + [(j, q) for j in range(nc) for q in MARGINS] + [(j, "regime") for j in range(nc)])
+        layout = [(j, q) for qs in F.TOPIC_QUANTITIES.values() for j in range(nc) for q in qs]
         self._lo, self._hi, self._corner_of = A.bounds_table(self._plaus, cs, layout)
 
     def reset(self, reason: str = "requested") -> None:
@@ -314,18 +290,17 @@ class VehicleEstimator:
         """The output frames at ``stamp_ns`` (every corner; invalid where it cannot say).
 
         The values, one-sigma values and validity flags of the corner topics are filled into
-        three flat buffers (topic by topic: estimates, forces, margins, regime; corner by corner
-        inside each), by the compiled :meth:`~.corner.CornerEstimator.nowcast_into` or, where
-        that does not serve, by the numpy reference (:func:`_corner_reference`); the frames'
-        lists are slices of those buffers."""
+        three flat buffers laid out by :mod:`.frames` (topic by topic: estimates, forces,
+        margins, regime; corner by corner inside each), each corner's row by its
+        :meth:`~.corner.CornerEstimator.nowcast_row`; the frames' lists are slices of those
+        buffers."""
         t = self._t(stamp_ns)
-        nc = len(self.corner_names)
-        V = np.full(_PER_CORNER * nc, np.nan)
+        V = np.full(self._size, np.nan)
         SG = self._sg_template.copy()
-        VALID = np.zeros(_PER_CORNER * nc, np.bool_)
+        VALID = np.zeros(self._size, np.bool_)
         ms = self.settings.margins
         if self._mset_of is not ms:
-            self._mset = np.array([ms.max_theta_sigma, ms.max_force_sigma, ms.max_moment_sigma], float)
+            self._mset = margin_limits(ms)
             self._mset_of = ms
         mset = self._mset
         has = []
@@ -336,9 +311,7 @@ class VehicleEstimator:
             # prediction horizon (bounded work per message, whatever the stamp)
             if not (est.initialised and A.nowcast_span_ok(t, est.t, est.settings.max_predict)):
                 continue
-            got = est.nowcast_into(t, ok, j, nc, V, SG, VALID, ms.strap_tension_rating, mset)
-            if got is None:
-                got = _corner_reference(est, t, ok, j, nc, V, SG, VALID, ms)
+            got = est.nowcast_row(t, ok, self._dest[j], V, SG, VALID, ms.strap_tension_rating, mset)
             if got and ok:
                 has.append((c, j))
         # an output outside its physical range (or not finite) is never valid: such a corner has
@@ -348,9 +321,9 @@ class VehicleEstimator:
             for j in np.unique(self._corner_of[bad]).tolist():
                 VALID[self._corner_of == j] = False
                 self.counts[f"{self.corner_names[j]}:outputs invalid:implausible"] += 1
-            has = [(c, j) for c, j in has if VALID[_N_EST * j]]
+            has = [(c, j) for c, j in has if VALID[self._theta_at[j]]]
         vals, sigs, valid = V.tolist(), SG.tolist(), VALID.tolist()
-        thetas = {c: vals[_N_EST * j] for c, j in has}
+        thetas = {c: vals[self._theta_at[j]] for c, j in has}
         out = []
         for topic, (a, b) in zip(TOPICS, self._spans):
             out.append(Frame(topic, stamp_ns, list(self._names[topic]), vals[a:b], sigs[a:b], valid[a:b]))

@@ -39,6 +39,7 @@ NaN-filled trajectory); :func:`simulate_batch` returns per-run status and warns.
 from __future__ import annotations
 
 import math
+import types
 import warnings
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -73,6 +74,17 @@ def _jit(**options: Any) -> Callable:
         except (RuntimeError, OSError):
             return numba.njit(cache=False, **options)(fn)
     return deco
+
+
+def twin(fn: Callable, **compiled: Callable) -> Callable:
+    """The compiled twin of a scalar rule written once in plain Python (the reference): ``fn``
+    itself, compiled by :func:`_jit`, with the plain-Python functions it calls (by global name)
+    replaced by their compiled twins ``compiled``. One home for the rule, no second copy."""
+    env = dict(fn.__globals__)
+    env.update(compiled)
+    clone = types.FunctionType(fn.__code__, env, fn.__name__, fn.__defaults__, fn.__closure__)
+    clone.__module__, clone.__qualname__, clone.__doc__ = fn.__module__, fn.__qualname__, fn.__doc__
+    return _jit()(clone)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -42,22 +42,3 @@ def supports(model: CornerModel) -> bool:
     """True when the model is exactly the nominal element list (the fast path's model)."""
     nominal = [type(e) for e in nominal_elements(model.params)]
     return [type(e) for e in model.elements] == nominal
-
-
-class FastProcess:
-    def __init__(self, estimator) -> None:
-        self.est = estimator
-        self.pv = fast.pack(estimator.model.params)
-
-    def __call__(self, X: np.ndarray, t0: float, t1: float) -> np.ndarray:
-        s = self.est.settings
-        n = max(1, int(np.ceil((t1 - t0) / s.max_substep - 1e-9)))
-        h = (t1 - t0) / n
-        times = t0 + 0.5 * h * np.arange(2 * n + 1)
-        dv = [self.est.actuator.at(t) for t in times]
-        d_grid = np.array([a for a, _ in dv])
-        v_grid = np.array([b for _, b in dv])
-        out = np.empty_like(X)
-        _propagate(np.ascontiguousarray(X, dtype=float), self.pv, h, n, d_grid, v_grid,
-                   float(np.exp(-(t1 - t0) / s.tau_corr)), out)
-        return out
