@@ -41,3 +41,17 @@ def lossless(p: CornerParams) -> CornerParams:
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+#: the backends of the estimator's numeric steps, the compiled one skipped where numba is missing
+def _backends():
+    from vertex_suspension.estimation.backend import numba_available
+    return [pytest.param("numpy", id="numpy"),
+            pytest.param("numba", id="numba", marks=pytest.mark.skipif(not numba_available(),
+                                                                       reason="numba is not installed"))]
+
+
+@pytest.fixture(params=_backends())
+def backend(request) -> str:
+    """The name of a backend (:func:`vertex_suspension.estimation.backend.choose`)."""
+    return request.param

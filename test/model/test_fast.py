@@ -303,3 +303,22 @@ def test_works_without_a_writable_cache(fl):
     assert model.geometry.phi(np.array(0.2), d).reachable
     ref = float(model.acceleration(0.0, np.array(0.2), np.array(0.7), d, 0.01, 100.0))
     assert float(out.stdout.strip()) == pytest.approx(ref, rel=1e-10)
+
+
+@pytest.mark.parametrize("corner", ["fr", "fl"])
+def test_compiled_force_laws_equal_the_elements(config, corner, rng):
+    """The compiled twins of the GO spring and SEE member laws that every kernel shares
+    (dynamics, outputs, quasi-static) against the elements' numpy laws, on random deflections
+    both sides of each kink, to 1e-10 relative."""
+    from vertex_suspension.model.elements import dual_rate_force, see_member_force
+    p = config.corner(corner)
+    pv = fast.pack(p)
+    go_x = rng.uniform(-0.05, 0.3, 2000)
+    delta = rng.uniform(-0.01, 0.03, 2000)
+    got_go = np.array([fast.go_spring_force(x, pv) for x in go_x])
+    got_m = np.array([fast.see_member_law(x, pv) for x in delta])
+    ref_m = p.sea.load_cell_rate * delta if p.load_cell else see_member_force(delta, p.sea)
+    np.testing.assert_allclose(got_go, dual_rate_force(go_x, p.go), rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(got_m, ref_m, rtol=1e-10, atol=1e-9)
+    assert (go_x > p.go.crossover_deflection).any() and (go_x < p.go.crossover_deflection).any()
+    assert (delta > 0).any() and (delta < 0).any()

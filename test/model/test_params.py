@@ -74,31 +74,16 @@ def test_unknown_and_missing_keys(raw):
         parse_config(bad)
 
 
-def test_damper_that_cannot_reach_its_mounts(raw):
+@pytest.mark.parametrize("section, key, value, needle", [
+    ("Gravity_Offset_Spring", "chassis_mounting_point", [-1.8, 45.0], "cannot reach its mounts"),
+    ("Prismatic_SEA", "min_length", None, "actuator stroke cannot produce"),        # a 3 in stroke
+    ("Prismatic_SEA", "uncompressed_length", 18.0, "uncompressed_length"),
+    ("Gravity_Offset_Spring", "rate_changeover", 30.0, "rate_changeover"),          # rings beyond reach
+])
+def test_inconsistent_geometry_is_refused(raw, section, key, value, needle):
     bad = copy.deepcopy(raw)
-    bad["Gravity_Offset_Spring"]["chassis_mounting_point"] = [-1.8, 45.0]
-    with pytest.raises(ConfigError, match="cannot reach its mounts"):
-        parse_config(bad)
-
-
-def test_range_the_actuator_stroke_cannot_produce(raw):
-    bad = copy.deepcopy(raw)
-    bad["Prismatic_SEA"]["min_length"] = bad["Prismatic_SEA"]["max_length"] - 3.0   # 3 in stroke
-    with pytest.raises(ConfigError, match="actuator stroke cannot produce"):
-        parse_config(bad)
-
-
-def test_see_that_does_not_fit_its_mounts(raw):
-    bad = copy.deepcopy(raw)
-    bad["Prismatic_SEA"]["uncompressed_length"] = 18.0
-    with pytest.raises(ConfigError, match="uncompressed_length"):
-        parse_config(bad)
-
-
-def test_crossover_rings_beyond_reach(raw):
-    bad = copy.deepcopy(raw)
-    bad["Gravity_Offset_Spring"]["rate_changeover"] = 30.0
-    with pytest.raises(ConfigError, match="rate_changeover"):
+    bad[section][key] = bad["Prismatic_SEA"]["max_length"] - 3.0 if value is None else value
+    with pytest.raises(ConfigError, match=needle):
         parse_config(bad)
 
 

@@ -125,20 +125,39 @@ def sigma_points(x, P, scale_sq):
 
 
 @fast._jit()
+def _matmul(A, B, C):
+    """C = A B, each entry summed in index order."""
+    for a in range(A.shape[0]):
+        for b in range(B.shape[1]):
+            s = 0.0
+            for k in range(A.shape[1]):
+                s += A[a, k] * B[k, b]
+            C[a, b] = s
+
+
+@fast._jit()
+def _cross(A, am, B, bm, Wc, C):
+    """Weighted cross-covariance ``sum_i Wc_i (A_i - am)(B_i - bm)'`` into C."""
+    N = A.shape[0]
+    for a in range(A.shape[1]):
+        for b in range(B.shape[1]):
+            s = 0.0
+            for i in range(N):
+                s += ((A[i, a] - am[a]) * Wc[i]) * (B[i, b] - bm[b])
+            C[a, b] = s
+
+
+@fast._jit()
 def _moments(Y, Wm, Wc, xm, C):
-    """Unscented mean xm and covariance C (without noise) of the rows of Y."""
+    """Unscented mean xm and covariance C (without noise) of the rows of Y (the compiled twin
+    of :func:`~.ukf.moments`)."""
     N, k = Y.shape
     for j in range(k):
         s = 0.0
         for i in range(N):
             s += Wm[i] * Y[i, j]
         xm[j] = s
-    for a in range(k):
-        for b in range(k):
-            s = 0.0
-            for i in range(N):
-                s += ((Y[i, a] - xm[a]) * Wc[i]) * (Y[i, b] - xm[b])
-            C[a, b] = s
+    _cross(Y, xm, Y, xm, Wc, C)
 
 
 @fast._jit()
@@ -150,19 +169,25 @@ def _all_finite(a):
 
 
 @fast._jit()
-def _hygiene(x, P, c_redraw, sig, L):
-    """The reference's ``_hygiene`` and ``_sigmas_from_chol``: finite check, P symmetrised in
-    place, Cholesky, redrawn sigma points. HYGIENE_REPAIR leaves the symmetrised P for the
-    Python repair."""
-    n = x.size
-    if not (_all_finite(x) and _all_finite(P)):
-        return HYGIENE_NONFINITE
+def _symmetrise(P):
+    """P = (P + P') / 2 in place (the reference's ``0.5 * (P + P.T)``, diagonal included)."""
+    n = P.shape[0]
     for i in range(n):
         for j in range(i + 1, n):
             s = 0.5 * (P[i, j] + P[j, i])
             P[i, j] = s
             P[j, i] = s
         P[i, i] = 0.5 * (P[i, i] + P[i, i])
+
+
+@fast._jit()
+def _hygiene(x, P, c_redraw, sig, L):
+    """The reference's ``_hygiene`` and ``_sigmas_from_chol``: finite check, P symmetrised in
+    place, Cholesky, redrawn sigma points. HYGIENE_REPAIR leaves the symmetrised P for the
+    Python repair."""
+    if not (_all_finite(x) and _all_finite(P)):
+        return HYGIENE_NONFINITE
+    _symmetrise(P)
     if not _cholesky(P, L, False):
         return HYGIENE_REPAIR
     _points_from_chol(x, L, c_redraw, sig)
@@ -292,12 +317,7 @@ def _update_into(sigmas_f, x, P, Wm, Wc, sig_h, z, R, gate_thr, freeze_thr, froz
         for b in range(m):
             S[a, b] = S[a, b] + R[a, b]
     Pxz = np.empty((n, m))
-    for a in range(n):
-        for b in range(m):
-            s = 0.0
-            for i in range(N):
-                s += ((sigmas_f[i, a] - x[a]) * Wc[i]) * (sig_h[i, b] - zp[b])
-            Pxz[a, b] = s
+    _cross(sigmas_f, x, sig_h, zp, Wc, Pxz)
     for a in range(m):
         y[a] = z[a] - zp[a]
     if m == 1:
@@ -320,12 +340,7 @@ def _update_into(sigmas_f, x, P, Wm, Wc, sig_h, z, R, gate_thr, freeze_thr, froz
         nis += s * y[b]
     if nis > gate_thr:
         return GATED, nis
-    for a in range(n):
-        for b in range(m):
-            s = 0.0
-            for k in range(m):
-                s += Pxz[a, k] * SI[k, b]
-            K[a, b] = s
+    _matmul(Pxz, SI, K)
     freeze_more = nis > freeze_thr
     any_frozen = False
     for a in range(n):
@@ -334,12 +349,7 @@ def _update_into(sigmas_f, x, P, Wm, Wc, sig_h, z, R, gate_thr, freeze_thr, froz
             for b in range(m):
                 K[a, b] = 0.0
     KS = np.empty((n, m))
-    for a in range(n):
-        for b in range(m):
-            s = 0.0
-            for k in range(m):
-                s += K[a, k] * S[k, b]
-            KS[a, b] = s
+    _matmul(K, S, KS)
     for a in range(n):
         for b in range(n):
             kskt = 0.0
@@ -523,31 +533,22 @@ def _predicted_into(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, l
     for a in range(n):
         for b in range(n):
             Pp[a, b] = Pp[a, b] + Q[a, b]
-    for a in range(n):
-        for b in range(a + 1, n):
-            s = 0.5 * (Pp[a, b] + Pp[b, a])
-            Pp[a, b] = s
-            Pp[b, a] = s
-        Pp[a, a] = 0.5 * (Pp[a, a] + Pp[a, a])
+    _symmetrise(Pp)
     return OK
 
 
 @fast._jit()
 def predict_state(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo, hi, lag):
     """:func:`_predicted_into` with fresh outputs: (status, xp, Pp)."""
-    xp = np.empty_like(x)
-    Pp = np.empty_like(P)
-    st = _predicted_into(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo, hi, lag, xp, Pp)
-    return st, xp, Pp
+    xp, Pp = np.empty_like(x), np.empty_like(P)
+    return _predicted_into(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo, hi, lag, xp, Pp), xp, Pp
 
 
 @fast._jit()
 def summary_corner(x, P, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo):
     """``CornerEstimator.summary(t, x, P, strap)``: (status, mean, sd) of the row."""
-    mean = np.empty(N_ROW)
-    sd = np.empty(N_ROW)
-    st = _summary_into(x, P, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo, mean, sd)
-    return st, mean, sd
+    mean, sd = np.empty(N_ROW), np.empty(N_ROW)
+    return _summary_into(x, P, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo, mean, sd), mean, sd
 
 
 @fast._jit()
@@ -560,14 +561,10 @@ def nowcast_corner(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo
     stale; ``mset``: :func:`~.margins.margin_limits`. Returns OK, PROCESS_NONFINITE (no
     prediction: the corner's entries are left as they are, invalid) or the sigma-point
     failure the reference raises on."""
-    xp = np.empty_like(x)
-    Pp = np.empty_like(P)
-    st = _predicted_into(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo, hi, lag, xp, Pp)
+    st, xp, Pp = predict_state(x, P, Wm, Wc, scale_sq, pv, t0, t, max_substep, qpar, buf, lo, hi, lag)
     if st != OK:
         return st
-    mean = np.empty(N_ROW)
-    sd = np.empty(N_ROW)
-    st = _summary_into(xp, Pp, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo, mean, sd)
+    st, mean, sd = summary_corner(xp, Pp, Wm, Wc, scale_sq, pv, t, buf, lo, hi, lag, rating, strap, theta_lo)
     if st != OK:
         return st
     _write_row(mean, sd, math.sqrt(Pp[0, 0]), mset, ok, dest, V, SG, VALID)

@@ -16,9 +16,11 @@ Quasi-static: inertial forces of the chassis are not included.
 
 :class:`VehicleGeometry` is the same for the estimator's every step: each corner's constant
 geometry (pivot position, wheel centre, track) derived once with the functions above, and the
-tip-over margin and load shares of a set of swingarm angles in one compiled call (numba; the
-functions above are the numpy reference, and the fallback without numba). The two agree to
-1e-12 (``test/estimation/test_vehicle_fast.py``).
+tip-over margin and load shares of a set of swingarm angles by the backend
+:func:`~.backend.choose` picks once: the functions above (numpy, the reference) or one compiled
+call each (:mod:`.fastvehicle`). The wheel contact point and the gravity vector are each
+written once (:func:`wheel_contact`, :func:`gravity_components`), plain Python that the
+compiled kernels compile. The two backends agree to 1e-12 (``test_vehicle_fast``).
 """
 from __future__ import annotations
 

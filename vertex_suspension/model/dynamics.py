@@ -17,7 +17,7 @@ element, and the active regime is reported along the trajectory.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -208,6 +208,14 @@ def rk4_step(f: Callable[[float, Array, Array], tuple[Array, Array]], t: float, 
             om + h / 6.0 * (k1o + 2 * k2o + 2 * k3o + k4o))
 
 
+def _grid(theta0: Any, theta_dot0: Any, t_end: float, dt_out: float, substeps: int) -> tuple:
+    """The integrators' output grid and start: (n_out, h, theta, theta_dot, shape, times)."""
+    n_out = int(round(t_end / dt_out)) + 1
+    th = np.array(theta0, float)
+    om = np.array(theta_dot0, float) * np.ones_like(th)
+    return n_out, dt_out / substeps, th, om, th.shape, np.arange(n_out) * dt_out
+
+
 def simulate(model: CornerModel, inputs: Inputs, theta0: float | Array, theta_dot0: float | Array,
              t_end: float, dt_out: float = 0.01, substeps: int = 10) -> Trajectory:
     """Integrate with classical RK4 at ``dt_out / substeps`` and sample every ``dt_out``.
@@ -221,12 +229,7 @@ def simulate(model: CornerModel, inputs: Inputs, theta0: float | Array, theta_do
     """
     if stateful_elements(model):
         return _simulate_with_states(model, inputs, theta0, theta_dot0, t_end, dt_out, substeps)
-    n_out = int(round(t_end / dt_out)) + 1
-    h = dt_out / substeps
-    th = np.array(theta0, float)
-    om = np.array(theta_dot0, float) * np.ones_like(th)
-    shape = th.shape
-    t_arr = np.arange(n_out) * dt_out
+    n_out, h, th, om, shape, t_arr = _grid(theta0, theta_dot0, t_end, dt_out, substeps)
     out_th = np.empty((n_out, *shape))
     out_om = np.empty((n_out, *shape))
     out_d = np.empty((n_out, *shape))
@@ -269,12 +272,7 @@ def _simulate_with_states(model: CornerModel, inputs: Inputs, theta0: float | Ar
     alongside theta and theta_dot (one augmented state vector)."""
     stateful = stateful_elements(model)
     plain = [e for e in model.elements if not getattr(e, "n_states", 0)]
-    n_out = int(round(t_end / dt_out)) + 1
-    h = dt_out / substeps
-    th = np.array(theta0, float)
-    om = np.array(theta_dot0, float) * np.ones_like(th)
-    shape = th.shape
-    t_arr = np.arange(n_out) * dt_out
+    n_out, h, th, om, shape, t_arr = _grid(theta0, theta_dot0, t_end, dt_out, substeps)
     d0, dd0 = inputs.actuator(0.0)
     k0 = model.snapshot(th, om, d0, dd0, 0.0, inputs.wheel_torque(0.0))
     zs = [np.asarray(e.initial_state(k0), float) * np.ones((e.n_states, *shape)) for e in stateful]

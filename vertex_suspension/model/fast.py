@@ -241,6 +241,57 @@ def _power_damping(v, c_pos, c_neg, n_pos, n_neg, split_by):
     return c * abs(v) ** (n + 1.0) * _sign(v)
 
 
+# The nominal force laws, each once, shared by the dynamics, output and quasi-static kernels
+# (``test_fast`` compares each with its element on random states).
+@_jit()
+def go_spring_force(go_x, pv):
+    """GOSpring's ``dual_rate_force`` (eqs. 2.4, 3.16, 3.18): compression force [N] at damper
+    deflection go_x."""
+    keq = pv[I_GO_K_EQ]
+    xp = pv[I_GO_PRELOAD]
+    xc = pv[I_GO_CROSSOVER]
+    if go_x < xc:
+        return keq * (xp + go_x)
+    return keq * (xp + xc) + pv[I_GO_K_LOWER] * (go_x - xc)
+
+
+@_jit()
+def see_member_law(delta, pv):
+    """The member's compression force [N] at compression delta: ``elements.see_member_force``
+    (SEESpring, eq. 2.2 with the strap and bushings, errata 3) or LoadCellMember's stiff link."""
+    if pv[I_LOAD_CELL] != 0.0:
+        return pv[I_LOAD_CELL_RATE] * delta
+    if delta > 0.0:
+        return pv[I_SEE_PRELOAD_FORCE] + pv[I_SEE_K] * delta
+    return pv[I_SEE_PRELOAD_FORCE] + pv[I_SEE_BUSHING_RATE] * delta
+
+
+@_jit()
+def _member_q(delta, delta_theta, phi, phi_theta, pv):
+    """SEESpring (with its bushing stop past phi_max) or LoadCellMember: (Q [N m], member
+    compression force [N])."""
+    f_m = see_member_law(delta, pv)
+    if pv[I_LOAD_CELL] != 0.0:
+        return -f_m * delta_theta, f_m
+    return -f_m * delta_theta - pv[I_SEE_STOP_RATE] * max(phi - pv[I_PHI_MAX], 0.0) * phi_theta, f_m
+
+
+@_jit()
+def _see_damping_q(phi, phi_dot, delta, delta_dot, delta_theta, phi_theta, pv):
+    """SEEDamping's generalized force [N m]: the bushings (and the SEE damper once the spring
+    moves), and the bushing stop's damping past phi_max."""
+    c_bush = pv[I_BUSH_C_POS] if phi_dot > 0.0 else pv[I_BUSH_C_NEG]
+    if pv[I_LOAD_CELL] != 0.0 or not delta > 0.0:
+        f_sd = c_bush * delta_dot
+    else:
+        f_sd = _power_damping(delta_dot, pv[I_SEE_C_POS], pv[I_SEE_C_NEG], pv[I_SEE_N_POS], pv[I_SEE_N_NEG],
+                              phi_dot)
+    q_sd = -f_sd * delta_theta
+    if phi > pv[I_PHI_MAX]:
+        q_sd = q_sd - c_bush * pv[I_R_SPRING_SQ] * phi_dot * phi_theta
+    return q_sd
+
+
 @_jit()
 def _kinematics(theta, theta_dot, d, d_dot, pv):
     """The corner's kinematic snapshot (CornerModel.snapshot), shared by every compiled kernel.
@@ -334,42 +385,14 @@ def _generalized_force(theta, theta_dot, d, d_dot, tau, pv):
     # GravityLoad
     total = total + pv[I_G] * (pv[I_M_S] * wx + pv[I_M_SW] * (wx - cx))
     # GOSpring (dual_rate_force)
-    keq = pv[I_GO_K_EQ]
-    xp = pv[I_GO_PRELOAD]
-    xc = pv[I_GO_CROSSOVER]
-    if go_x < xc:
-        f_go = keq * (xp + go_x)
-    else:
-        f_go = keq * (xp + xc) + pv[I_GO_K_LOWER] * (go_x - xc)
-    total = total + f_go * go_dl
+    total = total + go_spring_force(go_x, pv) * go_dl
     # GODamper
     f_gd = _power_damping(go_v, pv[I_GO_C_POS], pv[I_GO_C_NEG], pv[I_GO_N_POS], pv[I_GO_N_NEG], theta_dot)
     total = total + -f_gd * go_dl
     # SEESpring or LoadCellMember
-    load_cell = pv[I_LOAD_CELL] != 0.0
-    if load_cell:
-        total = total + -(pv[I_LOAD_CELL_RATE] * delta) * delta_theta
-    else:
-        if delta > 0.0:
-            f_m = pv[I_SEE_PRELOAD_FORCE] + pv[I_SEE_K] * delta
-        else:
-            f_m = pv[I_SEE_PRELOAD_FORCE] + pv[I_SEE_BUSHING_RATE] * delta
-        stop = pv[I_SEE_STOP_RATE] * max(phi - pv[I_PHI_MAX], 0.0)
-        total = total + (-f_m * delta_theta - stop * phi_theta)
+    total = total + _member_q(delta, delta_theta, phi, phi_theta, pv)[0]
     # SEEDamping
-    c_bush = pv[I_BUSH_C_POS] if phi_dot > 0.0 else pv[I_BUSH_C_NEG]
-    bush = c_bush * delta_dot
-    if load_cell or not delta > 0.0:
-        f_sd = bush
-    else:
-        f_sd = _power_damping(delta_dot, pv[I_SEE_C_POS], pv[I_SEE_C_NEG], pv[I_SEE_N_POS], pv[I_SEE_N_NEG],
-                              phi_dot)
-    q_sd = -f_sd * delta_theta
-    if phi > pv[I_PHI_MAX]:
-        q_sd = q_sd - c_bush * pv[I_R_SPRING_SQ] * phi_dot * phi_theta
-    else:
-        q_sd = q_sd - 0.0
-    total = total + q_sd
+    total = total + _see_damping_q(phi, phi_dot, delta, delta_dot, delta_theta, phi_theta, pv)
     # UpperHardStop
     over = max(theta - pv[I_THETA_MAX], 0.0)
     if over > 0.0:
@@ -719,17 +742,34 @@ def simulate_batch(pvecs: Array | Sequence[CornerParams], theta0: Array, theta_d
 # Quasi-static sweep (statics.quasi_static for the nominal model)
 # ---------------------------------------------------------------------------------------------
 @_jit()
-def _static_member_law(delta, delta_theta, phi, phi_theta, pv):
-    """SEESpring (with its bushing stop past phi_max) or LoadCellMember at rest:
-    (Q [N m], member compression force [N])."""
-    if pv[I_LOAD_CELL] != 0.0:
-        f_m = pv[I_LOAD_CELL_RATE] * delta
-        return -f_m * delta_theta, f_m
-    if delta > 0.0:
-        f_m = pv[I_SEE_PRELOAD_FORCE] + pv[I_SEE_K] * delta
-    else:
-        f_m = pv[I_SEE_PRELOAD_FORCE] + pv[I_SEE_BUSHING_RATE] * delta
-    return -f_m * delta_theta - pv[I_SEE_STOP_RATE] * max(phi - pv[I_PHI_MAX], 0.0) * phi_theta, f_m
+def _lever_pins(theta_c, theta_s, phi, pv):
+    """At swingarm angle theta (its cos, sin) and lever angle phi: the actuator's swingarm pin
+    (ax, ay), the lever's actuator pin (pax, pay) and its SEE pin (psx, psy), frame 0."""
+    sense = pv[I_SENSE]
+    p0x = pv[I_LEVER_PIVOT_X]
+    p0y = pv[I_LEVER_PIVOT_Y]
+    ax = pv[I_ACT_ARM_X] * theta_c - pv[I_ACT_ARM_Y] * theta_s
+    ay = pv[I_ACT_ARM_X] * theta_s + pv[I_ACT_ARM_Y] * theta_c
+    cp = math.cos(sense * phi)
+    sp = math.sin(sense * phi)
+    pax = p0x + (pv[I_P2A_X] * cp - pv[I_P2A_Y] * sp)
+    pay = p0y + (pv[I_P2A_X] * sp + pv[I_P2A_Y] * cp)
+    psx = p0x + (pv[I_P2S_X] * cp - pv[I_P2S_Y] * sp)
+    psy = p0y + (pv[I_P2S_X] * sp + pv[I_P2S_Y] * cp)
+    return ax, ay, pax, pay, psx, psy
+
+
+@_jit()
+def _see_compression(psx, psy, pv):
+    """(delta, d L_SEE / d phi) of the SEE pin at (psx, psy): the SEE compression from its
+    strap length and the rate of its length with the lever angle."""
+    vx = psx - pv[I_SEE_LOWER_X]
+    vy = psy - pv[I_SEE_LOWER_Y]
+    see_len = math.hypot(vx, vy)
+    sqx = psx - pv[I_LEVER_PIVOT_X]
+    sqy = psy - pv[I_LEVER_PIVOT_Y]
+    see_dl = pv[I_SENSE] * (vx * -sqy + vy * sqx) / see_len
+    return pv[I_SEE_LENGTH0] - see_len, see_dl
 
 
 @_jit()
@@ -738,33 +778,15 @@ def _static_member_q(theta_c, theta_s, phi, pv):
 
     Returns (Q_member, member compression force, d, d_theta, see_delta).
     """
-    sense = pv[I_SENSE]
-    p0x = pv[I_LEVER_PIVOT_X]
-    p0y = pv[I_LEVER_PIVOT_Y]
-    ax = pv[I_ACT_ARM_X] * theta_c - pv[I_ACT_ARM_Y] * theta_s
-    ay = pv[I_ACT_ARM_X] * theta_s + pv[I_ACT_ARM_Y] * theta_c
-    cp = math.cos(sense * phi)
-    sp = math.sin(sense * phi)
-    pax = p0x + (pv[I_P2A_X] * cp - pv[I_P2A_Y] * sp)
-    pay = p0y + (pv[I_P2A_X] * sp + pv[I_P2A_Y] * cp)
+    ax, ay, pax, pay, psx, psy = _lever_pins(theta_c, theta_s, phi, pv)
     rx = ax - pax
     ry = ay - pay
     dd = math.hypot(rx, ry)
     d_theta = (rx * -ay + ry * ax) / dd
-    qx = pax - p0x
-    qy = pay - p0y
-    d_phi = -(rx * -qy + ry * qx) * sense / dd
+    d_phi = -(rx * -(pay - pv[I_LEVER_PIVOT_Y]) + ry * (pax - pv[I_LEVER_PIVOT_X])) * pv[I_SENSE] / dd
     phi_theta = -d_theta / d_phi
-    psx = p0x + (pv[I_P2S_X] * cp - pv[I_P2S_Y] * sp)
-    psy = p0y + (pv[I_P2S_X] * sp + pv[I_P2S_Y] * cp)
-    vx = psx - pv[I_SEE_LOWER_X]
-    vy = psy - pv[I_SEE_LOWER_Y]
-    see_len = math.hypot(vx, vy)
-    sqx = psx - p0x
-    sqy = psy - p0y
-    see_dl = sense * (vx * -sqy + vy * sqx) / see_len
-    delta = pv[I_SEE_LENGTH0] - see_len
-    q, f_m = _static_member_law(delta, -see_dl * phi_theta, phi, phi_theta, pv)
+    delta, see_dl = _see_compression(psx, psy, pv)
+    q, f_m = _member_q(delta, -see_dl * phi_theta, phi, phi_theta, pv)
     return q, f_m, dd, d_theta, delta
 
 
@@ -773,31 +795,13 @@ def _static_q(theta_c, theta_s, phi, q_rest, pv):
     """q_rest + Q_member(phi), the static force the root finder zeroes. The actuator length
     cancels from phi_theta = -d_theta / d_phi (both carry 1/d), which saves a hypot and two
     divisions over :func:`_static_member_q`."""
-    sense = pv[I_SENSE]
-    p0x = pv[I_LEVER_PIVOT_X]
-    p0y = pv[I_LEVER_PIVOT_Y]
-    ax = pv[I_ACT_ARM_X] * theta_c - pv[I_ACT_ARM_Y] * theta_s
-    ay = pv[I_ACT_ARM_X] * theta_s + pv[I_ACT_ARM_Y] * theta_c
-    cp = math.cos(sense * phi)
-    sp = math.sin(sense * phi)
-    pax = p0x + (pv[I_P2A_X] * cp - pv[I_P2A_Y] * sp)
-    pay = p0y + (pv[I_P2A_X] * sp + pv[I_P2A_Y] * cp)
+    ax, ay, pax, pay, psx, psy = _lever_pins(theta_c, theta_s, phi, pv)
     rx = ax - pax
     ry = ay - pay
-    qx = pax - p0x
-    qy = pay - p0y
-    phi_theta = (rx * -ay + ry * ax) / ((rx * -qy + ry * qx) * sense)
-    psx = p0x + (pv[I_P2S_X] * cp - pv[I_P2S_Y] * sp)
-    psy = p0y + (pv[I_P2S_X] * sp + pv[I_P2S_Y] * cp)
-    vx = psx - pv[I_SEE_LOWER_X]
-    vy = psy - pv[I_SEE_LOWER_Y]
-    see_len = math.hypot(vx, vy)
-    sqx = psx - p0x
-    sqy = psy - p0y
-    see_dl = sense * (vx * -sqy + vy * sqx) / see_len
-    delta = pv[I_SEE_LENGTH0] - see_len
-    q, f_m = _static_member_law(delta, -see_dl * phi_theta, phi, phi_theta, pv)
-    return q_rest + q
+    phi_theta = (rx * -ay + ry * ax) / ((rx * -(pay - pv[I_LEVER_PIVOT_Y]) + ry * (pax - pv[I_LEVER_PIVOT_X]))
+                                        * pv[I_SENSE])
+    delta, see_dl = _see_compression(psx, psy, pv)
+    return q_rest + _member_q(delta, -see_dl * phi_theta, phi, phi_theta, pv)[0]
 
 
 @_jit()
@@ -815,13 +819,7 @@ def _static_rest_q(theta, pv):
     go_len = math.hypot(gdx, gdy)
     go_dl = (gdx * -gy + gdy * gx) / go_len
     go_x = pv[I_GO_UNCOMPRESSED] - go_len
-    keq = pv[I_GO_K_EQ]
-    xp = pv[I_GO_PRELOAD]
-    xc = pv[I_GO_CROSSOVER]
-    if go_x < xc:
-        f_go = keq * (xp + go_x)
-    else:
-        f_go = keq * (xp + xc) + pv[I_GO_K_LOWER] * (go_x - xc)
+    f_go = go_spring_force(go_x, pv)
     q = pv[I_G] * (pv[I_M_S] * wx + pv[I_M_SW] * (wx - cx))
     q = q + f_go * go_dl
     q = q + (-pv[I_STOP_K] * max(theta - pv[I_THETA_MAX], 0.0))
@@ -949,7 +947,8 @@ def quasi_static_fast(p_or_pvec: CornerParams | Array, theta: Array, iterations:
     theta = np.ascontiguousarray(np.atleast_1d(np.asarray(theta, np.float64))).ravel()
     n = theta.size
     phi, d, member_c, act_t, go_f, go_x, q_rest, see_delta = (np.empty(n) for _ in range(8))
-    _quasi_static_kernel(theta, pv, int(iterations), float(width), phi, d, member_c, act_t, go_f, go_x, q_rest, see_delta)
+    _quasi_static_kernel(theta, pv, int(iterations), float(width), phi, d, member_c, act_t, go_f, go_x, q_rest,
+                         see_delta)
     if np.any(np.isnan(phi)):
         bad = theta[np.isnan(phi)]
         raise ValueError("no quasi-static equilibrium of the lever at theta = "

@@ -8,8 +8,6 @@ the estimator falls back to numpy otherwise. A test checks both paths agree.
 """
 from __future__ import annotations
 
-import numpy as np
-
 from . import fast
 from .dynamics import CornerModel
 from .elements import nominal_elements
