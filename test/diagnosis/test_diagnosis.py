@@ -210,6 +210,7 @@ def test_plugin_loading(plugin_module):
         plugins.fit_parameters(ForceElement)
 
 
+@pytest.mark.slow
 def test_cli_diagnose_on_bags_with_a_plugin_and_identify(fr, tmp_path, plugin_module):
     """End to end on rosbag2 bags: a stiffer-than-modelled GO spring, found by the plugin or
     the spring candidate; identify writes a configuration the estimator loads."""

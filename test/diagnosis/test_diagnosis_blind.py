@@ -15,6 +15,9 @@ from vertex_suspension.diagnosis.identify import write_config
 from vertex_suspension.diagnosis.report import build, equivalents
 from vertex_suspension.model.params import load_config
 
+#: the blind tests run many diagnoses (minutes on two cores)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def l14(fr):

@@ -33,6 +33,7 @@ def consistency(fl):
     return monte_carlo(fl, runs=50), monte_carlo(fl, runs=50, q_scale=0.1)
 
 
+@pytest.mark.slow
 def test_nees_and_nis_are_consistent_over_50_impulse_runs(consistency):
     nominal, _ = consistency
     assert nominal.runs == 50
@@ -40,11 +41,13 @@ def test_nees_and_nis_are_consistent_over_50_impulse_runs(consistency):
     assert nominal.nis_in_band >= 0.90, nominal.nis_in_band
 
 
+@pytest.mark.slow
 def test_negative_control_with_a_tenth_of_the_process_noise_fails(consistency):
     _, starved = consistency
     assert starved.nees_in_band < 0.90 and starved.nis_in_band < 0.90
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("corner", ["fl", "fr"])
 def test_slow_sweep_see_force_within_3_percent_of_range(config, corner):
     model = CornerModel(config.corner(corner))

@@ -57,6 +57,7 @@ def test_sigma_points_are_filterpys_bit_for_bit(rng):
         mine.sigma_points(np.zeros(4), np.full((4, 4), np.nan))
 
 
+@pytest.mark.slow
 def test_vehicle_estimator_fast_and_reference_paths_agree(config):
     from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator
     from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record

@@ -322,6 +322,7 @@ def test_posterior_estimate_kernel_equals_the_reference(config, rng):
         est.estimate()
 
 
+@pytest.mark.slow
 def test_vehicle_estimator_compiled_and_reference_paths_agree(config):
     """The live estimator's frames and counts, both corner paths, over an impulse on FR with the
     load cell and an IMU attitude (load shares, tip-over margin)."""

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from vertex_suspension.model import units as u
-from vertex_suspension.model.dynamics import CornerModel, member_outputs
-from vertex_suspension.estimation.margins import MARGINS, margin_values
+from vertex_suspension.model.dynamics import CornerModel
+from vertex_suspension.estimation.margins import margin_values
 from vertex_suspension.estimation.vehicle import (ORDER, centre_of_mass, contact_point, force_angle,
                                                   gravity_in_body, load_shares, roll_pitch_from_quaternion)
 from vertex_suspension.model.statics import quasi_static
@@ -83,7 +83,8 @@ def test_load_shares_level_and_on_a_slope(config):
 def test_quaternion_to_roll_pitch():
     r, p = 0.2, -0.3
     cy, sy, cp, sp, cr, sr = 1.0, 0.0, np.cos(p / 2), np.sin(p / 2), np.cos(r / 2), np.sin(r / 2)
-    q = (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+    q = (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+         cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
     assert roll_pitch_from_quaternion(*q) == pytest.approx((r, p))
     with pytest.raises(ValueError):
         roll_pitch_from_quaternion(0, 0, 0, 0)

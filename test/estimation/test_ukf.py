@@ -69,7 +69,7 @@ def test_covariance_stays_symmetric_positive_definite(rng, backend):
     F = _linear_corner()
     ukf = UnscentedFilter(2, lambda s, dt: s @ F.T, np.zeros(2), np.diag([1e-2, 1.0]), np.diag([1e-12, 1e-9]),
                           gate=WIDE, backend=backend)
-    for i in range(500):
+    for _ in range(500):
         ukf.predict(0.01)
         ukf.update_with(rng.normal(0, 1e-6, 1), np.eye(1) * 1e-12, lambda s: s[:, :1])
         assert np.allclose(ukf.P, ukf.P.T, atol=0)

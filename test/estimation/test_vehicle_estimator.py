@@ -30,8 +30,8 @@ def _feed(ve, recs, k, t_shift=0):
     return ve.swingarm(st, NAMES, [recs[c].encoder_theta[k] for c in NAMES])
 
 
-def test_frames_every_message_with_every_corner(config, recs):
-    ve = VehicleEstimator(config)
+def test_frames_every_message_with_every_corner(config, recs, backend):
+    ve = VehicleEstimator(config, backend=backend)
     n = 150
     for k in range(n):
         frames = _feed(ve, recs, k)
@@ -76,8 +76,8 @@ def test_time_jumping_backwards_resets(config, recs):
     assert all(frames[0].valid)
 
 
-def test_stale_actuator_invalidates_that_corner(config, recs):
-    ve = VehicleEstimator(config)
+def test_stale_actuator_invalidates_that_corner(config, recs, backend):
+    ve = VehicleEstimator(config, backend=backend)
     for k in range(60):
         _feed(ve, recs, k)
     st = T0 + int(round(recs["fr"].encoder_t[59] * 1e9))

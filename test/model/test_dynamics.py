@@ -11,6 +11,7 @@ from vertex_suspension.model.statics import equilibrium, quasi_static
 from conftest import lossless
 
 
+@pytest.mark.slow
 def test_energy_is_conserved_through_both_spring_regimes(fl):
     model = CornerModel(lossless(fl))
     d = float(model.geometry.actuator_length(np.radians(22.0), 0.0)[0])
@@ -42,6 +43,7 @@ def test_non_potential_force_shows_as_drift(fl):
     assert np.ptp(e) > 1e-2 * np.ptp(ke)
 
 
+@pytest.mark.slow
 def test_statics_equal_dynamics_at_rest(fl):
     """A damped corner released off equilibrium settles where the quasi-static solution says."""
     p = fl.with_values(**{"rover.pivot_friction_Fs_pos": 0.0, "rover.pivot_friction_Fs_neg": 0.0,

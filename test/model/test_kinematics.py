@@ -31,10 +31,9 @@ def test_actuator_length_partials(fl, geo):
     th = _thetas(fl)
     phi = np.linspace(-0.05, 0.4, th.size)
     d, d_th, d_phi = geo.actuator_length(th, phi)
-    np.testing.assert_allclose(d_th, (geo.actuator_length(th + H, phi)[0] - geo.actuator_length(th - H, phi)[0]) / (2 * H),
-                               rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(d_phi, (geo.actuator_length(th, phi + H)[0] - geo.actuator_length(th, phi - H)[0]) / (2 * H),
-                               rtol=1e-6, atol=1e-9)
+    length = lambda a, b: geo.actuator_length(a, b)[0]  # noqa: E731
+    np.testing.assert_allclose(d_th, (length(th + H, phi) - length(th - H, phi)) / (2 * H), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(d_phi, (length(th, phi + H) - length(th, phi - H)) / (2 * H), rtol=1e-6, atol=1e-9)
 
 
 def test_phi_closes_the_loop_exactly_and_round_trips(fl, geo):

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import copy
-import math
 
 import numpy as np
 import pytest
@@ -88,7 +87,8 @@ def test_inconsistent_geometry_is_refused(raw, section, key, value, needle):
 
 
 def test_frozen(fr):
-    with pytest.raises(Exception):
+    import dataclasses
+    with pytest.raises(dataclasses.FrozenInstanceError):
         fr.rover.swingarm_length = 1.0  # type: ignore[misc]
 
 

@@ -420,7 +420,7 @@ def _convert_section(section: str, raw: Mapping[str, Any]) -> dict[str, Any]:
 
 def _nonlinear_damping(section: str, fields: dict[str, Any], pairs: list[tuple[str, str, str]]) -> None:
     """Re-convert exponent-dependent damping coefficients (errata 10)."""
-    for coeff, exp, yaml_key in pairs:
+    for coeff, exp, _yaml_key in pairs:
         c_imp = fields[coeff] / (u.LBF / u.IN)
         fields[coeff] = u.damping_coeff_to_si(c_imp, fields[exp])
 
