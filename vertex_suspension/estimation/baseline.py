@@ -16,6 +16,8 @@ from ..model.statics import quasi_static
 
 
 def phi_eq_3_35(model: CornerModel, theta: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """phi [rad] at swingarm angles ``theta`` [rad] and actuator lengths ``d`` [m] by eq. 3.35's
+    chord relation (this package's sign convention)."""
     g = model.geometry
     theta = np.asarray(theta, float)
     d0, _, d_phi = g.actuator_length(theta, np.zeros_like(theta))   # R(theta) of eq. 3.35

@@ -28,6 +28,8 @@ MARGINS = ("sag_margin", "actuator_margin", "tension_margin", "travel_margin_low
 
 @dataclass(frozen=True)
 class MarginSettings:
+    """The strap's rating and the uncertainties above which a margin is not valid (SI)."""
+
     strap_tension_rating: float = 1500.0 * u.LBF   #: retention strap + bushings, assumed [N]
     max_theta_sigma: float = np.radians(1.0)       #: margins are invalid above this uncertainty
     max_force_sigma: float = 300.0 * u.LBF         #: ... or above this force-margin uncertainty

@@ -26,6 +26,9 @@ from .glitch import HeldWhileDriven, StuckDetector, make_channel_guard, make_gli
 
 @dataclass
 class PipelineSettings:
+    """One corner pipeline: the filter's settings and the glitch filter's (threshold ``glitch_k``
+    robust sigmas, ``glitch_lookahead`` later samples)."""
+
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     glitch_k: float = 6.0
     glitch_lookahead: int = 2

@@ -97,18 +97,23 @@ def contact_point(p: CornerParams, corner: str, theta: float) -> np.ndarray:
 
 
 def centre_of_mass(p: CornerParams) -> np.ndarray:
+    """The sprung centre of mass in the body frame [m]."""
     x, z = p.rover.sprung_mass_xy
     return np.array([pivot_x(p) + x, 0.0, z])
 
 
 @dataclass(frozen=True)
 class TipOver:
+    """The force-angle tip-over measure: the smallest angle, its edge, every edge's angle."""
+
     margin: float          #: smallest force-angle [rad]; <= 0: tipping
     axis: str              #: the critical edge, e.g. "fr-fl"
     angles: dict[str, float]
 
 
 def force_angle(contacts: dict[str, np.ndarray], com: np.ndarray, force: np.ndarray) -> TipOver:
+    """Papadopoulos and Rey's force-angle measure of the support polygon of ``contacts`` [m]
+    (three or more, body frame) for the net ``force`` [N] on the centre of mass ``com`` [m]."""
     names = [c for c in ORDER if c in contacts]
     if len(names) < 3:
         raise ValueError("a support polygon needs at least three wheel contacts")

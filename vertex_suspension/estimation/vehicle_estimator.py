@@ -49,6 +49,8 @@ class Frame:
 
 @dataclass
 class VehicleSettings:
+    """The rover estimator's settings: the corner pipelines', the margins', and its own (SI)."""
+
     pipeline: PipelineSettings = field(default_factory=PipelineSettings)
     margins: MarginSettings = field(default_factory=MarginSettings)
     stale_timeout: float = 0.25          #: s without encoder or actuator data: margins invalid

@@ -148,7 +148,7 @@ class GOParams:
     @property
     def k_eq(self) -> float:
         """Series rate of the two springs (eq. 3.13) [N/m]."""
-        return 1.0 / (1.0 / self.k_upper + 1.0 / self.k_lower)
+        return series_rate(self.k_upper, self.k_lower)
 
     @property
     def preload_force(self) -> float:
@@ -168,10 +168,15 @@ class GOParams:
         return self.k_eq * (self.preload + self.crossover_deflection)
 
 
+def series_rate(k_upper: Any, k_lower: Any) -> Any:
+    """Eq. 3.13: the series rate k_eq of the GO damper's two springs [N/m] (floats or arrays)."""
+    return 1.0 / (1.0 / k_upper + 1.0 / k_lower)
+
+
 def _eq_3_20_slider(go: GOParams, k_upper: Any, k_lower: Any, preload: Any) -> tuple[Any, Any]:
     """The terms of eq. 3.20 that do not involve the rings or the crossover: (zero line + upper
     spring length - stick-out + x_p k_eq / k_2, k_eq) [m, N/m]."""
-    keq = 1.0 / (1.0 / k_upper + 1.0 / k_lower)
+    keq = series_rate(k_upper, k_lower)
     return (go.preload_zero_line + go.spring_lengths[0] - go.connector_stickout
             + preload * keq / k_lower), keq
 
