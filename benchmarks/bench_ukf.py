@@ -8,8 +8,8 @@ one-sigma values) is included, as in ``run_recording``.
 ``frame_ms_median``: the output frames of one tick (nowcasts, member forces, margins and the
 vehicle frame with their unscented uncertainties), measured separately.
 
-Both run the default, compiled path (``docs/fast_path.md``, "Compiled estimator step"); setting
-``fast_filter`` and ``fast_outputs`` to False on the estimators measures the numpy reference.
+Both run the default, compiled path (``docs/fast_path.md``, "Compiled estimator step");
+``VERTEX_SUSPENSION_BACKEND=numpy`` measures the numpy reference.
 """
 from __future__ import annotations
 

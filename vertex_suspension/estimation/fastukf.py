@@ -242,7 +242,7 @@ def actuator_at(buf, lo, hi, lag, t):
 
 @fast._jit()
 def _propagate_corner(X, pv, t0, t1, max_substep, buf, lo, hi, lag, tau_corr, out):
-    """:class:`~.fastprocess.FastProcess` (the input grid sampled here, then ``_propagate``)."""
+    """``CornerEstimator.process`` (the input grid sampled here, then ``_propagate``)."""
     n = max(1, int(math.ceil((t1 - t0) / max_substep - 1e-9)))
     h = (t1 - t0) / n
     d_grid = np.empty(2 * n + 1)
@@ -468,7 +468,7 @@ def update_member_force(sigmas_f, x, P, Wm, Wc, c_redraw, gate_thr, freeze_thr, 
 # ---------------------------------------------------------------------------------------------
 @fast._jit()
 def _eval_points(X, pv, buf, lo, hi, lag, t, rating, strap, theta_lo, out):
-    """:meth:`~.corner.CornerEstimator._fast_eval` at time t (outputs, margins, regime)."""
+    """:meth:`NumbaCorner.evaluate` at time t (outputs, margins, regime)."""
     d_in, v = actuator_at(buf, lo, hi, lag, t)
     for i in range(X.shape[0]):
         _point(X[i, 0], X[i, 1], d_in - X[i, 3], v, X[i, 2], pv, rating, strap, theta_lo, out, i)
