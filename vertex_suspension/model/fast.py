@@ -293,6 +293,26 @@ def _see_damping_q(phi, phi_dot, delta, delta_dot, delta_theta, phi_theta, pv):
 
 
 @_jit()
+def _swingarm_points(c, s, pv):
+    """The wheel centre and the swingarm's centre of mass (wx, wy, cx, cy) at cos, sin theta
+    (Geometry.wheel_centre / swingarm_com)."""
+    return (pv[I_WHEEL0_X] * c - pv[I_WHEEL0_Y] * s, pv[I_WHEEL0_X] * s + pv[I_WHEEL0_Y] * c,
+            pv[I_COM0_X] * c - pv[I_COM0_Y] * s, pv[I_COM0_X] * s + pv[I_COM0_Y] * c)
+
+
+@_jit()
+def _mass_terms(wx, wy, cx, cy, pv):
+    """CornerModel.mass from the wheel centre and the swingarm's centre of mass: (M, dM/dtheta)."""
+    m_s = pv[I_M_S]
+    m_us = pv[I_M_US]
+    m_sw = pv[I_M_SW]
+    m = (m_s * wx**2 + m_us * wy**2 + m_sw * ((cx - wx) ** 2 + cy**2) + pv[I_I_SW])
+    dm = (-2.0 * m_s * wx * wy + 2.0 * m_us * wy * wx
+          + m_sw * (2.0 * (cx - wx) * (wy - cy) + 2.0 * cy * cx))
+    return m, dm
+
+
+@_jit()
 def _kinematics(theta, theta_dot, d, d_dot, pv):
     """The corner's kinematic snapshot (CornerModel.snapshot), shared by every compiled kernel.
 
@@ -301,11 +321,7 @@ def _kinematics(theta, theta_dot, d, d_dot, pv):
     """
     c = math.cos(theta)
     s = math.sin(theta)
-    # wheel centre and swingarm centre of mass (Geometry.wheel_centre / swingarm_com)
-    wx = pv[I_WHEEL0_X] * c - pv[I_WHEEL0_Y] * s
-    wy = pv[I_WHEEL0_X] * s + pv[I_WHEEL0_Y] * c
-    cx = pv[I_COM0_X] * c - pv[I_COM0_Y] * s
-    cy = pv[I_COM0_X] * s + pv[I_COM0_Y] * c
+    wx, wy, cx, cy = _swingarm_points(c, s, pv)
     # GO damper length (Geometry.go_length)
     gx = pv[I_GO_ARM_X] * c - pv[I_GO_ARM_Y] * s
     gy = pv[I_GO_ARM_X] * s + pv[I_GO_ARM_Y] * c
@@ -420,13 +436,7 @@ def _generalized_force(theta, theta_dot, d, d_dot, tau, pv):
     # WheelInput
     total = total + tau * 1.0
 
-    # CornerModel.mass
-    m_s = pv[I_M_S]
-    m_us = pv[I_M_US]
-    m_sw = pv[I_M_SW]
-    m = (m_s * wx**2 + m_us * wy**2 + m_sw * ((cx - wx) ** 2 + cy**2) + pv[I_I_SW])
-    dm = (-2.0 * m_s * wx * wy + 2.0 * m_us * wy * wx
-          + m_sw * (2.0 * (cx - wx) * (wy - cy) + 2.0 * cy * cx))
+    m, dm = _mass_terms(wx, wy, cx, cy, pv)
     return total, m, dm, reachable
 
 
@@ -445,19 +455,8 @@ def acceleration(theta, theta_dot, d, d_dot, tau, pvec):
 @_jit()
 def mass(theta, pvec):
     """Generalized mass M(theta) [kg m^2] and dM/dtheta, as CornerModel.mass."""
-    c = math.cos(theta)
-    s = math.sin(theta)
-    wx = pvec[I_WHEEL0_X] * c - pvec[I_WHEEL0_Y] * s
-    wy = pvec[I_WHEEL0_X] * s + pvec[I_WHEEL0_Y] * c
-    cx = pvec[I_COM0_X] * c - pvec[I_COM0_Y] * s
-    cy = pvec[I_COM0_X] * s + pvec[I_COM0_Y] * c
-    m_s = pvec[I_M_S]
-    m_us = pvec[I_M_US]
-    m_sw = pvec[I_M_SW]
-    m = (m_s * wx**2 + m_us * wy**2 + m_sw * ((cx - wx) ** 2 + cy**2) + pvec[I_I_SW])
-    dm = (-2.0 * m_s * wx * wy + 2.0 * m_us * wy * wx
-          + m_sw * (2.0 * (cx - wx) * (wy - cy) + 2.0 * cy * cx))
-    return m, dm
+    wx, wy, cx, cy = _swingarm_points(math.cos(theta), math.sin(theta), pvec)
+    return _mass_terms(wx, wy, cx, cy, pvec)
 
 
 @_jit()
@@ -561,6 +560,17 @@ def _stage_fail(theta, d, pv):
 
 
 @_jit()
+def _stage(th, om, ch, kt, ko, d, dd, tau, pv):
+    """One RK4 stage from (th, om) along (kt, ko) scaled by ch (0 for the first stage): (rate,
+    acceleration, status); the status says why the acceleration is not finite."""
+    w = om + ch * ko
+    a = acceleration(th + ch * kt, w, d, dd, tau, pv)
+    if math.isfinite(a):
+        return w, a, STATUS_OK
+    return w, a, _stage_fail(th + ch * kt, d, pv)
+
+
+@_jit()
 def _rk4_run(pv, th0, om0, dg, ddg, taug, n_out, substeps, h, out_th, out_om):
     """One run; writes out_th/out_om (n_out,), returns (status, failed substep index)."""
     th = th0
@@ -575,31 +585,12 @@ def _rk4_run(pv, th0, om0, dg, ddg, taug, n_out, substeps, h, out_th, out_om):
         for j in range(substeps):
             m = i * substeps + j
             k = 2 * m
-            k1t = om
-            k1o = acceleration(th, om, dg[k], ddg[k], taug[k], pv)
-            if not math.isfinite(k1o):
-                status = _stage_fail(th, dg[k], pv)
-                fail = m
-                break
-            th2 = th + 0.5 * h * k1t
-            k2t = om + 0.5 * h * k1o
-            k2o = acceleration(th2, k2t, dg[k + 1], ddg[k + 1], taug[k + 1], pv)
-            if not math.isfinite(k2o):
-                status = _stage_fail(th2, dg[k + 1], pv)
-                fail = m
-                break
-            th3 = th + 0.5 * h * k2t
-            k3t = om + 0.5 * h * k2o
-            k3o = acceleration(th3, k3t, dg[k + 1], ddg[k + 1], taug[k + 1], pv)
-            if not math.isfinite(k3o):
-                status = _stage_fail(th3, dg[k + 1], pv)
-                fail = m
-                break
-            th4 = th + h * k3t
-            k4t = om + h * k3o
-            k4o = acceleration(th4, k4t, dg[k + 2], ddg[k + 2], taug[k + 2], pv)
-            if not math.isfinite(k4o):
-                status = _stage_fail(th4, dg[k + 2], pv)
+            k1t, k1o, s1 = _stage(th, om, 0.0, 0.0, 0.0, dg[k], ddg[k], taug[k], pv)
+            k2t, k2o, s2 = _stage(th, om, 0.5 * h, k1t, k1o, dg[k + 1], ddg[k + 1], taug[k + 1], pv)
+            k3t, k3o, s3 = _stage(th, om, 0.5 * h, k2t, k2o, dg[k + 1], ddg[k + 1], taug[k + 1], pv)
+            k4t, k4o, s4 = _stage(th, om, h, k3t, k3o, dg[k + 2], ddg[k + 2], taug[k + 2], pv)
+            status = s1 if s1 != STATUS_OK else (s2 if s2 != STATUS_OK else (s3 if s3 != STATUS_OK else s4))
+            if status != STATUS_OK:          # the first stage that failed says why
                 fail = m
                 break
             th = th + h / 6.0 * (k1t + 2 * k2t + 2 * k3t + k4t)
