@@ -165,9 +165,10 @@ class CornerBackend(Protocol):
         """The filter's prediction from t0 by dt (process noise on tau scaled by ``boost``)."""
 
     def encoder_step(self, t0: float, dt: float, boost: float, z: Array, R: Array, m: int,
-                     frozen: tuple[int, ...], surprise: float) -> UpdateResult | None:
-        """:meth:`predict` then the gated encoder update (the first m states; ``frozen``; the
-        offset frozen too above NIS ``surprise``; gate recovery on). None: the prediction failed."""
+                     frozen: tuple[int, ...], freeze_above: tuple[float, tuple[int, ...]]) -> UpdateResult | None:
+        """:meth:`predict` then the gated encoder update (the first m states; ``frozen``;
+        ``freeze_above`` = (nis, states) frozen too above that NIS; gate recovery on). None: the
+        prediction failed."""
 
     def load_cell_update(self, t: float, force: float) -> UpdateResult:
         """The gated update with a load-cell force at the filter time t."""
@@ -210,10 +211,10 @@ class NumpyCorner:
         e = self.est
         return e.ufilter.predict(dt, Q=e.settings.process_noise(dt, boost), t0=t0)
 
-    def encoder_step(self, t0, dt, boost, z, R, m, frozen, surprise) -> UpdateResult | None:
+    def encoder_step(self, t0, dt, boost, z, R, m, frozen, freeze_above) -> UpdateResult | None:
         if not self.predict(t0, dt, boost):
             return None
-        return self.est.ufilter.update_states(z, R, m, frozen=frozen, freeze_above=(surprise, (3,)), recover=True)
+        return self.est.ufilter.update_states(z, R, m, frozen=frozen, freeze_above=freeze_above, recover=True)
 
     def load_cell_update(self, t: float, force: float) -> UpdateResult:
         e = self.est
@@ -298,7 +299,10 @@ class CornerEstimator:
         self._boost_left = 0
         self._freeze_until = -np.inf
         from scipy.stats import chi2
-        self._maneuver_threshold = {1: chi2.ppf(settings.maneuver_nis, 1), 2: chi2.ppf(settings.maneuver_nis, 2)}
+        self._maneuver_threshold = {1: float(chi2.ppf(settings.maneuver_nis, 1)),
+                                    2: float(chi2.ppf(settings.maneuver_nis, 2))}
+        #: the encoder update's freeze_above: the offset frozen too above the impulse threshold
+        self._surprise = {m: (thr, (3,)) for m, thr in self._maneuver_threshold.items()}
         self.last_nis: dict[str, float] = {}
 
     # -- process model ------------------------------------------------------------------------
@@ -395,7 +399,7 @@ class CornerEstimator:
             z = np.array([theta])
             R = self._r1 if self._r1[0, 0] == r_th else np.array([[r_th]])
         m = z.size                      # the measurement is the first m states: X[:, :m]
-        surprise = float(self._maneuver_threshold[m])
+        surprise = self._surprise[m]
         if (self.initialised and self.t is not None and 0.0 < t - self.t <= s.max_predict
                 and self.actuator.ready and math.isfinite(theta) and (not use_v or math.isfinite(velocity))):
             # the prediction and the update as one backend step
@@ -413,8 +417,7 @@ class CornerEstimator:
             if not self.initialised:
                 self._initialise(t, theta, velocity)
                 return True
-            res = self.ufilter.update_states(z, R, m, frozen=self._frozen(t), freeze_above=(surprise, (3,)),
-                                             recover=True)
+            res = self.ufilter.update_states(z, R, m, frozen=self._frozen(t), freeze_above=surprise, recover=True)
         if math.isfinite(res.nis) and res.nis > self._maneuver_threshold[m]:
             # an impulse the torque model did not expect: open up tau and b for a few steps
             # (adaptive process noise, "manoeuvre detection")
@@ -478,7 +481,7 @@ class CornerEstimator:
                                         VALID)
 
     def _estimate(self, t: float, x: Array, P: Array) -> CornerEstimate:
-        mean, sd = self.summary(t, x, P)
+        mean, sd = self.backend.summary(t, x, P, math.nan)
         v, s = mean.tolist(), sd.tolist()
         n = len(OUTPUTS)
         return CornerEstimate(t, dict(zip(OUTPUTS, v[:n])), dict(zip(OUTPUTS, s[:n])), int(v[-1]), True, "",

@@ -643,19 +643,19 @@ class NumbaCorner:
         return a.buf, a.lo, a.hi, a.lag
 
     def predict(self, t0: float, dt: float, boost: float) -> bool:
-        e = self.est
+        e, a = self.est, self.est.actuator
         return e.ufilter.predict_by(predict_corner, self.pv, t0, dt, boost, e.settings.max_substep, self.qpar,
-                                    *self._input())
+                                    a.buf, a.lo, a.hi, a.lag)
 
-    def encoder_step(self, t0, dt, boost, z, R, m, frozen, surprise) -> UpdateResult | None:
-        e = self.est
-        args = (self.pv, t0, dt, boost, e.settings.max_substep, self.qpar, *self._input())
-        return e.ufilter.step_by(step_corner, args, z, R, m, frozen, (surprise, (3,)), recover=True)
+    def encoder_step(self, t0, dt, boost, z, R, m, frozen, freeze_above) -> UpdateResult | None:
+        e, a = self.est, self.est.actuator
+        args = (self.pv, t0, dt, boost, e.settings.max_substep, self.qpar, a.buf, a.lo, a.hi, a.lag)
+        return e.ufilter.step_by(step_corner, args, z, R, m, frozen, freeze_above, recover=True)
 
     def load_cell_update(self, t: float, force: float) -> UpdateResult:
-        e = self.est
+        e, a = self.est, self.est.actuator
         return e.ufilter.update_by(update_member_force, np.array([float(force)]),
-                                   np.array([[e.settings.load_cell_sigma**2]]), self.pv, t, *self._input())
+                                   np.array([[e.settings.load_cell_sigma**2]]), self.pv, t, a.buf, a.lo, a.hi, a.lag)
 
     def evaluate(self, t: float, X: np.ndarray, strap: float = math.nan) -> np.ndarray:
         d_in, v = self.est.actuator.at(t)
@@ -673,9 +673,9 @@ class NumbaCorner:
         return xp, Pp
 
     def summary(self, t: float, x: np.ndarray, P: np.ndarray, strap: float = math.nan):
-        f = self.est.ufilter
-        st, mean, sd = summary_corner(np.asarray(x, float), np.asarray(P, float), f.Wm, f.Wc, f.scale_sq, self.pv,
-                                      t, *self._input(), self.rating, strap, self.theta_lo)
+        f, a = self.est.ufilter, self.est.actuator
+        st, mean, sd = summary_corner(x, P, f.Wm, f.Wc, f.scale_sq, self.pv, t, a.buf, a.lo, a.hi, a.lag, self.rating,
+                                      strap, self.theta_lo)
         if st != OK:
             _raise_sigma(st)
         return mean, sd

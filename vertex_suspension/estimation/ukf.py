@@ -46,6 +46,8 @@ from scipy.stats import chi2
 from .backend import choose
 
 Array = np.ndarray
+_F64 = np.dtype(np.float64)
+_isfinite = math.isfinite
 
 # status codes of the steps (both backends)
 OK = 0
@@ -286,6 +288,8 @@ class UnscentedFilter:
         self.counts: Counter[str] = Counter()
         self.events: list[str] = []
         self._masks: dict[tuple[int, ...], Array] = {}
+        self._freezes: dict[Any, tuple[Array, float, Array]] = {}
+        self._last_freeze: tuple = (None, None, None)
         # the last update's gain, innovation and its covariance (filterpy's initial values)
         self.K, self.y = np.zeros((dim_x, 1)), np.zeros(1)
         self.S, self.SI = np.zeros((1, 1)), np.zeros((1, 1))
@@ -400,17 +404,36 @@ class UnscentedFilter:
 
     def _freeze(self, frozen: tuple[int, ...], freeze_above: tuple[float, tuple[int, ...]] | None
                 ) -> tuple[Array, float, Array]:
-        if freeze_above is None:
-            return self._mask(tuple(frozen)), math.inf, self._mask(())
-        return self._mask(tuple(frozen)), float(freeze_above[0]), self._mask(tuple(freeze_above[1]))
+        last = self._last_freeze            # the same two objects as the last call: the usual case
+        if last[0] is frozen and last[1] is freeze_above:
+            return last[2]
+        key = (frozen, freeze_above)
+        got = self._freezes.get(key)
+        if got is None:
+            if freeze_above is None:
+                got = self._mask(tuple(frozen)), math.inf, self._mask(())
+            else:
+                got = self._mask(tuple(frozen)), float(freeze_above[0]), self._mask(tuple(freeze_above[1]))
+            self._freezes[key] = got
+        self._last_freeze = (frozen, freeze_above, got)
+        return got
 
     @staticmethod
     def _finite_z(z: Any) -> Array | None:
-        z = np.atleast_1d(np.asarray(z, float))
-        for v in z:
-            if not math.isfinite(v):
+        """z as a float64 vector, or None if a value is not finite."""
+        if not (type(z) is np.ndarray and z.dtype == _F64 and z.ndim == 1):
+            z = np.atleast_1d(np.asarray(z, float)).ravel()
+        for v in z.tolist():
+            if not _isfinite(v):
                 return None
         return z
+
+    @staticmethod
+    def _square(R: Any, m: int) -> Array:
+        """R as a float64 (m, m) matrix."""
+        if type(R) is np.ndarray and R.dtype == _F64 and R.ndim == 2 and R.size == m * m:
+            return R
+        return np.asarray(np.atleast_2d(R), float).reshape(m, m)
 
     def _non_finite_z(self) -> UpdateResult:
         self.counts["rejected:non-finite measurement"] += 1
@@ -432,7 +455,7 @@ class UnscentedFilter:
         if sig_h.shape != (self.sigmas_f.shape[0], zf.size):
             raise ValueError(f"measurement function returned {sig_h.shape}, expected "
                              f"({self.sigmas_f.shape[0]}, {zf.size})")
-        R = np.asarray(np.atleast_2d(R), float).reshape(zf.size, zf.size)
+        R = self._square(R, zf.size)
         thr = gate_threshold(self.gate, zf.size)
         fr, fthr, fidx = self._freeze(frozen, freeze_above)
         res = self.steps.update(self.sigmas_f, self.x, self.P, np.ascontiguousarray(sig_h), zf, R, thr, fthr,
@@ -449,7 +472,7 @@ class UnscentedFilter:
             return self._non_finite_z()
         if zf.size != m:
             raise ValueError(f"measurement of {m} states with {zf.size} values")
-        R = np.asarray(R, float).reshape(m, m)
+        R = self._square(R, m)
         thr = gate_threshold(self.gate, m)
         fr, fthr, fidx = self._freeze(frozen, freeze_above)
         res = self._take_update(zf, thr, *self.steps.update_states(self.sigmas_f, self.x, self.P, m, zf, R, thr,
@@ -464,11 +487,11 @@ class UnscentedFilter:
         zf = self._finite_z(z)
         if zf is None:
             return self._non_finite_z()
-        R = np.asarray(R, float).reshape(zf.size, zf.size)
+        R = self._square(R, zf.size)
         thr = gate_threshold(self.gate, zf.size)
-        fr = self._mask(tuple(frozen))
-        res = kernel(self.sigmas_f, self.x, self.P, self.Wm, self.Wc, self.c_redraw, thr, math.inf, fr,
-                     self._mask(()), zf, R, *args)
+        fr, fthr, fidx = self._freeze(frozen, None)
+        res = kernel(self.sigmas_f, self.x, self.P, self.Wm, self.Wc, self.c_redraw, thr, fthr, fr, fidx, zf, R,
+                     *args)
         return self._take_update(zf, thr, *res)
 
     def step_by(self, kernel: Callable[..., tuple], predict_args: tuple, z: Array, R: Array, m: int,
@@ -482,7 +505,7 @@ class UnscentedFilter:
         zf = self._finite_z(z)
         if zf is None or zf.size != m:
             raise ValueError("step_by needs m finite measurement values")
-        R = np.asarray(R, float).reshape(m, m)
+        R = self._square(R, m)
         thr = gate_threshold(self.gate, m)
         fr, fthr, fidx = self._freeze(frozen, freeze_above)
         pst, ust, nis, x, P, sig, pack = kernel(self.x, self.P, self.Wm, self.Wc, self.scale_sq, self.c_redraw,
@@ -533,8 +556,11 @@ class UnscentedFilter:
 
     def _recovered(self, z: Array, R: Array, m: int, res: UpdateResult) -> UpdateResult:
         """The :class:`GateRecovery` of a recovering channel, after its update ``res``."""
+        if res.accepted:
+            self._gated = 0
+            return res
         rec = self.recovery
-        if rec is not None and not res.accepted and res.reason == "innovation gate":
+        if rec is not None and res.reason == "innovation gate":
             self._gated += 1
             if self._gated >= rec.after:
                 self.counts["gate recovery: covariance inflated"] += 1
