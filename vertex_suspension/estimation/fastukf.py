@@ -638,10 +638,6 @@ class NumbaCorner:
             self._qpar_of = s
         return self._qpar
 
-    def _input(self) -> tuple:
-        a = self.est.actuator
-        return a.buf, a.lo, a.hi, a.lag
-
     def predict(self, t0: float, dt: float, boost: float) -> bool:
         e, a = self.est, self.est.actuator
         return e.ufilter.predict_by(predict_corner, self.pv, t0, dt, boost, e.settings.max_substep, self.qpar,
@@ -663,9 +659,10 @@ class NumbaCorner:
         return evaluate(self.pv, X, d_in - X[:, 3], v, self.rating, strap, self.theta_lo)
 
     def predicted(self, t0: float, t: float, x: np.ndarray, P: np.ndarray):
-        f, e = self.est.ufilter, self.est
+        e = self.est
+        f, a = e.ufilter, e.actuator
         st, xp, Pp = predict_state(x, P, f.Wm, f.Wc, f.scale_sq, self.pv, t0, t, e.settings.max_substep,
-                                   self.qpar, *self._input())
+                                   self.qpar, a.buf, a.lo, a.hi, a.lag)
         if st == PROCESS_NONFINITE:
             return None
         if st != OK:
@@ -681,9 +678,10 @@ class NumbaCorner:
         return mean, sd
 
     def nowcast_row(self, t0, t, x, P, strap, mset, ok, dest, V, SG, VALID) -> bool:
-        f, e = self.est.ufilter, self.est
+        e = self.est
+        f, a = e.ufilter, e.actuator
         st = nowcast_corner(x, P, f.Wm, f.Wc, f.scale_sq, self.pv, t0, t, e.settings.max_substep, self.qpar,
-                            *self._input(), self.rating, strap, self.theta_lo, mset, ok, dest, V, SG, VALID)
+                            a.buf, a.lo, a.hi, a.lag, self.rating, strap, self.theta_lo, mset, ok, dest, V, SG, VALID)
         if st == OK:
             return True
         if st == PROCESS_NONFINITE:          # predicted() returns None

@@ -100,6 +100,7 @@ class VehicleEstimator:
         self._names = F.names(cs)
         self._spans = F.spans(nc)
         self._dest = F.destinations(nc)
+        self._dest_rows = [np.ascontiguousarray(row) for row in self._dest]
         self._size = self._spans[-1][1]
         self._theta_at = self._dest[:, F.ROW.index("theta")].tolist()
         self._sg_template = np.full(self._size, np.nan)
@@ -313,7 +314,7 @@ class VehicleEstimator:
             # prediction horizon (bounded work per message, whatever the stamp)
             if not (est.initialised and A.nowcast_span_ok(t, est.t, est.settings.max_predict)):
                 continue
-            got = est.nowcast_row(t, ok, self._dest[j], V, SG, VALID, ms.strap_tension_rating, mset)
+            got = est.nowcast_row(t, ok, self._dest_rows[j], V, SG, VALID, ms.strap_tension_rating, mset)
             if got and ok:
                 has.append((c, j))
         # an output outside its physical range (or not finite) is never valid: such a corner has
