@@ -404,8 +404,10 @@ class CornerEstimator:
                 and self.actuator.ready and math.isfinite(theta) and (not use_v or math.isfinite(velocity))):
             # the prediction and the update as one backend step
             t0 = self.t
-            boost = self._take_boost()
-            res = self.backend.encoder_step(t0, t - t0, boost, z, R, m, self._frozen(t), surprise)
+            boost = s.maneuver_boost if self._boost_left > 0 else 1.0        # as _take_boost, _frozen
+            self._boost_left = left = max(self._boost_left - 1, 0)
+            frozen = (3,) if (left > 0 or t < self._freeze_until) else ()
+            res = self.backend.encoder_step(t0, t - t0, boost, z, R, m, frozen, surprise)
             self.t = t
             if res is None:             # the prediction failed: start again from this sample
                 self.initialised = False

@@ -290,6 +290,7 @@ class UnscentedFilter:
         self._masks: dict[tuple[int, ...], Array] = {}
         self._freezes: dict[Any, tuple[Array, float, Array]] = {}
         self._last_freeze: tuple = (None, None, None)
+        self._no_freeze = (self._mask(()), math.inf, self._mask(()))
         # the last update's gain, innovation and its covariance (filterpy's initial values)
         self.K, self.y = np.zeros((dim_x, 1)), np.zeros(1)
         self.S, self.SI = np.zeros((1, 1)), np.zeros((1, 1))
@@ -404,6 +405,8 @@ class UnscentedFilter:
 
     def _freeze(self, frozen: tuple[int, ...], freeze_above: tuple[float, tuple[int, ...]] | None
                 ) -> tuple[Array, float, Array]:
+        if freeze_above is None and not frozen:
+            return self._no_freeze
         last = self._last_freeze            # the same two objects as the last call: the usual case
         if last[0] is frozen and last[1] is freeze_above:
             return last[2]
@@ -421,7 +424,7 @@ class UnscentedFilter:
     @staticmethod
     def _finite_z(z: Any) -> Array | None:
         """z as a float64 vector, or None if a value is not finite."""
-        if not (type(z) is np.ndarray and z.dtype == _F64 and z.ndim == 1):
+        if not (type(z) is np.ndarray and z.dtype is _F64 and z.ndim == 1):
             z = np.atleast_1d(np.asarray(z, float)).ravel()
         for v in z.tolist():
             if not _isfinite(v):
@@ -431,7 +434,7 @@ class UnscentedFilter:
     @staticmethod
     def _square(R: Any, m: int) -> Array:
         """R as a float64 (m, m) matrix."""
-        if type(R) is np.ndarray and R.dtype == _F64 and R.ndim == 2 and R.size == m * m:
+        if type(R) is np.ndarray and R.dtype is _F64 and R.ndim == 2 and R.size == m * m:
             return R
         return np.asarray(np.atleast_2d(R), float).reshape(m, m)
 
@@ -516,7 +519,10 @@ class UnscentedFilter:
             return self.update_states(zf, R, m, frozen, freeze_above, recover)     # repaired P
         self._pending("prior", pack)
         self.x, self.P, self.sigmas_f = x, P, sig      # the prior, if the update is rejected
-        res = self._take_update(zf, thr, ust, nis, x, P, sig, pack, packed=True)
+        res = self._take_update(zf, thr, ust, nis, x, P, sig, pack, True)
+        if res.accepted:
+            self._gated = 0
+            return res
         return self._recovered(zf, R, m, res) if recover else res
 
     def _take_update(self, z: Array, thr: float, status: int, nis: float, x: Array, P: Array, sigmas: Array,
