@@ -56,7 +56,8 @@ def spans(monkeypatch):
             return fn(*a)
         monkeypatch.setattr(fastukf, name, f)
     wrap("nowcast_corner", lambda a: a[7] - a[6])
-    wrap("step_corner", lambda a: a[8])
+    # step_corner(x, P, Wm, Wc, scale_sq, c_redraw, m, gate, freeze_nis, frozen, freeze_idx, z, R, pv, t0, dt, ...)
+    wrap("step_corner", lambda a: a[15])
     wrap("predict_corner", lambda a: a[8])
     return seen
 
