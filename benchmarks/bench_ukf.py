@@ -49,8 +49,7 @@ def _measure():
             pipe.push_actuator(tt, r.actuator_d[k], r.actuator_velocity[k])
             if r.load_cell_t is not None:
                 pipe.push_load_cell(tt, r.load_cell_force[k])
-            pipe.push_encoder(tt, r.encoder_theta[k])
-            ve._last_data[c]["encoder"] = ve._last_data[c]["actuator"] = st
+            pipe.push_encoder(tt, r.encoder_theta[k])          # the pipelines mark their data fresh
         b = time.perf_counter()
         ve.frames(st)
         c2 = time.perf_counter()
