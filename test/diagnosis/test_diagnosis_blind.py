@@ -75,7 +75,7 @@ def test_small_blind_test_and_no_gap_on_effect_free_data(fr, tmp_path):
     rep = report.write(null["_diagnosis"], out)
     assert rep["verdict"] == "no_gap" and rep["verdict_text"] == report.NO_GAP and rep["selected"] == []
     assert saved["verdict_counts"]["no_gap"] >= 1 and sum(saved["verdict_counts"].values()) == 2
-    for ch, t in rep["channels"].items():          # per channel, training and held out
+    for t in rep["channels"].values():          # per channel, training and held out
         assert not t["train"]["before"]["significant"] and not t["holdout"]["before"]["significant"]
     assert rep["synthetic_data"] is True and "SYNTHETIC" in (out / "report.md").read_text()
     for key in ("regions", "candidates", "selected", "baseline", "final"):

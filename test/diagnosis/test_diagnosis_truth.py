@@ -12,7 +12,7 @@ from vertex_suspension.diagnosis import blindtest as B
 from vertex_suspension.diagnosis import candidates as C
 from vertex_suspension.diagnosis import generate as G
 from vertex_suspension.diagnosis import verdict as V
-from vertex_suspension.diagnosis.data import Dataset, SweepData, hold_out_sweep_tail
+from vertex_suspension.diagnosis.data import hold_out_sweep_tail
 from vertex_suspension.diagnosis.engine import (Fit, _plausibility, _prune, bic_gain, diagnose, library,
                                                 reference_shares, worse_channels)
 from vertex_suspension.diagnosis.fit import FitState, lockstep_lm
@@ -52,7 +52,8 @@ def test_sensor_effects_have_candidates_of_their_own_and_draws_above_zero():
         (k, x), = v.items()
         assert x != 0.0 and k in SE.SENSOR_EFFECTS[name]
         weak = SE.draw(name, np.random.default_rng(1), -1.0)
-        assert abs(next(iter(weak.values()))) == pytest.approx(0.1 * abs(SE.draw(name, np.random.default_rng(1), 0.0)[k]))
+        full = SE.draw(name, np.random.default_rng(1), 0.0)[k]
+        assert abs(next(iter(weak.values()))) == pytest.approx(0.1 * abs(full))
         sm = SE.sensor_model([(name, v)])
         assert sm != SensorModel()
     with pytest.raises(Exception, match="unknown parameter"):
@@ -189,7 +190,6 @@ def test_an_explanation_that_worsens_a_held_out_channel_is_refused():
 
 def test_implausible_parameters_are_flagged(fr):
     lib = library(["spring"])
-    ev_dummy = type("E", (), {})()
     from vertex_suspension.diagnosis.model import Problem
     pr = Problem([lib["spring"]], 0, [])
     x = pr.null.copy()

@@ -258,7 +258,8 @@ def _bag_synthetic_flag(path: str | Path) -> bool:
         return False
 
 
-def hold_out_sweep_tail(train: Dataset, holdout: Dataset, share: float = 1.0 / 3.0) -> tuple[Dataset, Dataset, str | None]:
+def hold_out_sweep_tail(train: Dataset, holdout: Dataset, share: float = 1.0 / 3.0
+                        ) -> tuple[Dataset, Dataset, str | None]:
     """A held-out design that cannot hide the quasi-static channel: when the training data
     hold a sweep and the held-out data none, the last ``share`` of each training sweep (in
     time) is moved to the held-out data. Returns the new sets and a note (None: unchanged)."""

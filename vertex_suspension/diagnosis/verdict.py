@@ -120,5 +120,6 @@ def text(verdict: str, selected: Sequence[str], unexplained: Sequence[str] = ())
         return "no significant gap"
     if verdict == EXPLAINED:
         return "gap explained by " + " + ".join(selected)
-    return ("significant gap, not explained" + (f" in the {' and '.join(unexplained)} channel(s)" if unexplained else "")
+    where = f" in the {' and '.join(unexplained)} channel(s)" if unexplained else ""
+    return ("significant gap, not explained" + where
             + (f" (best explanation: {' + '.join(selected)})" if selected else ""))

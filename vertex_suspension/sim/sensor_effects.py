@@ -54,8 +54,9 @@ def is_sensor_effect(name: str) -> bool:
     return name in SENSOR_EFFECTS
 
 
-def sensor_model(effects: Sequence[tuple[str, Mapping[str, float]]], base: SensorModel = SensorModel()) -> SensorModel:
-    """``base`` with the sensor errors of ``effects`` (other effects are ignored)."""
+def sensor_model(effects: Sequence[tuple[str, Mapping[str, float]]], base: SensorModel | None = None) -> SensorModel:
+    """``base`` (default: the nominal sensors) with the sensor errors of ``effects`` (other effects are ignored)."""
+    base = SensorModel() if base is None else base
     fields: dict[str, float] = {}
     for name, params in effects:
         if name not in SENSOR_EFFECTS:
