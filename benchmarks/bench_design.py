@@ -11,9 +11,9 @@ from __future__ import annotations
 import statistics
 import time
 
-from vertex_suspension.tools import design
+from vertex_suspension.tools.design import compute as design
 
-from vertex_suspension.tools import tune
+from vertex_suspension.tools.tune import compute as tune
 from vertex_suspension.model.params import load_config
 
 

@@ -26,7 +26,7 @@ def test_package_xml_is_format_3_ament_python():
 def test_core_does_not_import_rclpy():
     code = ("import sys; import vertex_suspension.model.params, vertex_suspension.model.kinematics, "
             "vertex_suspension.model.elements, vertex_suspension.model.dynamics, vertex_suspension.model.statics, "
-            "vertex_suspension.tools.landmarks, vertex_suspension.cli; "
+            "vertex_suspension.tools.landmarks.compute, vertex_suspension.cli; "
             "assert 'rclpy' not in sys.modules, 'core imported rclpy'")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 

@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from vertex_suspension.tools import design as D
+from vertex_suspension.tools.design import compute as D
+from vertex_suspension.tools.design import report as DR
 from vertex_suspension.model import units as u
 from vertex_suspension.cli import build_parser
 from vertex_suspension.model.dynamics import CornerModel
@@ -267,7 +268,7 @@ def test_no_stable_configuration_is_null_and_plotted(tmp_path, corner):
     res = D.search(corner, dataclasses.replace(AS_BUILT, rates_lbf_per_in=(100.0,)), [3600.0])
     doc = D.summary(corner, res)
     assert doc["single_rate"] == [None] and doc["dual_rate"] == [None]
-    D.write_outputs(doc, tmp_path)
+    DR.write_outputs(doc, tmp_path)
     assert (tmp_path / "design_fig2_23.png").stat().st_size > 0
     assert "none stable" in (tmp_path / "design.md").read_text()
 

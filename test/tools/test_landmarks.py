@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from vertex_suspension.tools import landmarks
+from vertex_suspension.tools.landmarks import compute as landmarks
 from vertex_suspension.cli import main
 
 KEYS = {"travel_deg", "crossover_deg", "go_crossover_deflection_in", "see_zero_force_deg",

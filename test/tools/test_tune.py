@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from vertex_suspension.tools import tune as T
+from vertex_suspension.tools.tune import compute as T
 from vertex_suspension.model import units as u
 from vertex_suspension.cli import main
 from vertex_suspension.model.params import ConfigError

@@ -1,4 +1,6 @@
-"""Chapter 4.1.4 settings optimiser: ``vertex-suspension tune``.
+"""Chapter 4.1.4 settings optimiser: the computation of ``vertex-suspension tune``.
+
+Files and the figure are written by :mod:`.report`, the command line is :mod:`.cli`.
 
 Changes only the settings on a green list, the easily tuned ones of the gravity-offset (GO)
 damper (section 4.1.4: "preload, crossover, and spring rates ... unlike re-welding structural
@@ -15,7 +17,7 @@ name           configuration key               unit
 
 Spring rates can be restricted to the springs on the shelf (``--springs 150,200,400``). The
 settings are tied by the damper's interlocks (eqs. 3.20-3.21, errata 2,
-:func:`vertex_suspension.tools.design.dual_rate_interlocks`): the crossover deflection follows from
+:func:`vertex_suspension.tools.design.compute.dual_rate_interlocks`): the crossover deflection follows from
 the ring distance, the preload and both rates; it must stay positive and within the stroke,
 and the preload rings cannot pass the crossover rings. Settings that break an interlock are
 refused (:func:`apply_settings`) and never proposed.
@@ -33,23 +35,20 @@ settings are re-evaluated with :func:`vertex_suspension.model.statics.quasi_stat
 """
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..model import units as u
-from .design import dual_rate_interlocks
-from ..model.dynamics import CornerModel
-from ..model.elements import GravityLoad, dual_rate_force
-from .landmarks import SWEEP_RANGE_DEG
-from ..model.params import ConfigError, CornerParams, load_config
-from ..model.statics import quasi_static
+from ...model import units as u
+from ..design.compute import dual_rate_interlocks
+from ...model.dynamics import CornerModel
+from ...model.elements import GravityLoad, dual_rate_force, gravity_offset_crossover_deflection
+from ..landmarks.compute import SWEEP_RANGE_DEG
+from ...model.params import ConfigError, CornerParams
+from ...model.statics import quasi_static
 
 Array = np.ndarray
 
@@ -177,10 +176,7 @@ def search_ranges(p: CornerParams) -> dict[str, tuple[float, float]]:
 
 def crossover_deflection(p: CornerParams, s: Mapping[str, Array]) -> Array:
     """eq. 3.20 solved for the crossover deflection (errata 2), settings in SI arrays."""
-    go = p.go
-    keq = 1.0 / (1.0 / s["k_upper"] + 1.0 / s["k_lower"])
-    return (go.preload_zero_line + go.spring_lengths[0] - go.connector_stickout
-            + s["preload"] * keq / s["k_lower"] - s["crossover"]) * s["k_upper"] / keq
+    return gravity_offset_crossover_deflection(p.go, s["k_upper"], s["k_lower"], s["preload"], s["crossover"])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -401,7 +397,7 @@ def optimise(p: CornerParams, adjust: Sequence[str], springs: Sequence[float] | 
 
 
 # ---------------------------------------------------------------------------------------------
-# Outputs
+# The result document
 # ---------------------------------------------------------------------------------------------
 def _met(before: Mapping[str, float], after: Mapping[str, float]) -> dict[str, bool]:
     return {"lower_max_tension": after["max_tension_lbf"] < before["max_tension_lbf"],
@@ -453,89 +449,3 @@ def document(p: CornerParams, res: TuneResult) -> dict[str, Any]:
         "candidates_evaluated": res.evaluated,
         "seconds": round(res.seconds, 2),
     }
-
-
-def plot(res: TuneResult, path: Path, title: str) -> None:
-    """Figure 4.18: the predicted profile with the recommended settings against the current one."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    ax.plot(res.theta_deg, res.force_before, color="0.4", label="current settings")
-    ax.plot(res.theta_deg, res.force_after, color="tab:blue", lw=2, label="recommended settings")
-    for v, lab in ((res.before["max_tension_lbf"], "current max tension"),
-                   (-res.before["max_compression_lbf"], "current max compression")):
-        ax.axhline(v, color="tab:red", ls="--", lw=1)
-        ax.annotate(lab, (res.theta_deg[0], v), fontsize=7, color="tab:red", va="bottom")
-    ax.axhline(0.0, color="k", lw=0.6)
-    ax.set_xlabel("swingarm angle [deg]")
-    ax.set_ylabel("quasi-static SEE / load-cell force [lbf, tension +]")
-    ax.set_title(title, fontsize=9)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def write_outputs(p: CornerParams, res: TuneResult, out: Path) -> dict[str, Any]:
-    out.mkdir(parents=True, exist_ok=True)
-    doc = document(p, res)
-    (out / "tune.json").write_text(json.dumps(doc, indent=2))
-    rec = ", ".join(f"{k} {v:g} {GREEN[k][2]}" for k, v in res.recommended.items())
-    plot(res, out / "tune_fig4_18.png", f"Settings optimiser: {rec}")
-    lines = ["# Settings optimiser (chapter 4.1.4)", "",
-             f"Adjusted: {', '.join(res.adjust)}; springs on the shelf: {res.springs or 'any rate 100-500 lbf/in'}", "",
-             "| setting | current | recommended |", "|---|---:|---:|"]
-    for k in res.adjust:
-        lines.append(f"| {k} [{GREEN[k][2]}] | {res.current[k]:g} | {res.recommended[k]:g} |")
-    lines += ["", "| criterion | current | recommended | change |", "|---|---:|---:|---:|"]
-    for k in (*CRITERIA, "zero_end_distance_deg"):
-        b, a = doc["criteria_before"][k], doc["criteria_after"][k]
-        ch = doc["change_percent"].get(k)
-        lines.append(f"| {k} | {b} | {a} | {'' if ch is None else f'{ch:+.1f} %'} |")
-    lines += ["", f"All criteria met: {doc['all_criteria_met']} ({doc['criteria_met']})"]
-    (out / "tune.md").write_text("\n".join(lines) + "\n")
-    return doc
-
-
-def cmd_tune(config: str | None = None, adjust: Sequence[str] = ("preload", "crossover", "k_upper", "k_lower"),
-             springs: Sequence[float] | None = None, out: str = "out/tune", corner: str = "fr",
-             quiet: bool = False) -> int:
-    """Optimise the listed GO settings against the chapter 4.1.4 criteria; write tune.json."""
-    p = load_config(config).corner(corner)
-    res = optimise(p, adjust, springs)
-    doc = write_outputs(p, res, Path(out))
-    if not quiet:
-        rec = ", ".join(f"{k} {v:g} {GREEN[k][2]}" for k, v in res.recommended.items())
-        print(f"tune: {', '.join(res.adjust)} -> {rec}"
-              + f" ({res.evaluated} candidates, {res.seconds:.1f} s)")
-        for k in CRITERIA:
-            print(f"  {k:26s} {doc['criteria_before'][k]!s:>12} -> {doc['criteria_after'][k]!s:>12}")
-        print(f"  all criteria met: {doc['all_criteria_met']}")
-        print(f"wrote {Path(out) / 'tune.json'}")
-    return 0
-
-
-def _names(text: str) -> list[str]:
-    return [t.strip() for t in text.split(",") if t.strip()]
-
-
-def _rates(text: str | None) -> list[float] | None:
-    if text is None:
-        return None
-    try:
-        return [float(t) for t in _names(text)]
-    except ValueError:
-        raise ConfigError(f"--springs: expected comma-separated rates in lbf/in, got {text!r}") from None
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    ap = sub.add_parser("tune", help="chapter 4.1.4 settings optimiser (GO preload, crossover rings, rates)")
-    ap.add_argument("--config", help="configuration YAML (default: bundled config/vertex.yaml)")
-    ap.add_argument("--adjust", required=True, help=f"comma-separated green-list settings: {','.join(GREEN)}")
-    ap.add_argument("--springs", help="restrict the adjusted rates to these springs on the shelf [lbf/in]")
-    ap.add_argument("--out", required=True, help="output directory")
-    ap.add_argument("--corner", default="fr", choices=("fr", "fl", "rr", "rl"))
-    ap.set_defaults(handler=lambda a: cmd_tune(a.config, _names(a.adjust), _rates(a.springs), a.out, a.corner))

@@ -1,4 +1,6 @@
-"""Model-side landmarks of the as-built FR corner beside their published values (landmarks.md)."""
+"""Model-side landmarks of the as-built FR corner beside their published values (landmarks.md).
+
+The text table is :mod:`.report`, the command line :mod:`.cli`."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -7,11 +9,11 @@ from typing import Any
 import numpy as np
 from scipy.optimize import brentq
 
-from ..model import units as u
-from ..model.dynamics import CornerModel
-from ..model.elements import dual_rate_force
-from ..model.params import CornerParams
-from ..model.statics import quasi_static, sum_of_moments
+from ...model import units as u
+from ...model.dynamics import CornerModel
+from ...model.elements import dual_rate_force
+from ...model.params import CornerParams
+from ...model.statics import quasi_static, sum_of_moments
 
 SWEEP_RANGE_DEG = (-10.63, 35.90)   #: FR range in the 5-cycle sweep (L12)
 
@@ -132,14 +134,3 @@ def table(v: dict[str, Any]) -> list[Landmark]:
         Landmark("ch2", "sum of moments min, kinematic wheel moment [in lbf]", v["moment_margin_min_kinematic_in_lbf"],
                  "stable if >= 0", "verdict", v["stable_kinematic"]),
     ]
-
-
-def render(v: dict[str, Any]) -> str:
-    rows = table(v)
-    head = (f"VERTEX corner {v['corner'].upper()} ({'load cell' if v['load_cell'] else 'SEE'} fitted), "
-            f"planet_g = {v['planet_g']}")
-    lines = [head, "", f"{'id':4} {'quantity':52} {'model':>26} {'published':>22}  {'tol':12} ok"]
-    for r in rows:
-        lines.append(f"{r.id:4} {r.quantity:52} {str(r.model):>26} {str(r.published):>22}  {r.tolerance:12} "
-                     f"{'yes' if r.ok else 'NO'}")
-    return "\n".join(lines)

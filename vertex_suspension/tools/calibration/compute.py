@@ -27,10 +27,10 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..model import units as u
-from ..model.dynamics import CornerModel
-from ..model.elements import GOSpring, GravityLoad
-from ..model.params import parse_config
+from ...model import units as u
+from ...model.dynamics import CornerModel
+from ...model.elements import GOSpring, GravityLoad
+from ...model.params import parse_config
 
 #: (section, key, index) of every fitted coordinate, inches
 FREE = [

@@ -1,4 +1,6 @@
-"""Chapter 2.3.5 component search: ``vertex-suspension design``.
+"""Chapter 2.3.5 component search: the computation of ``vertex-suspension design``.
+
+Report writing and the figure are in :mod:`.report`, the command line in :mod:`.cli`.
 
 A structured grid search, as in section 2.3.5, over
 
@@ -43,24 +45,20 @@ SI inside; inputs and outputs in the configuration's units (lbf, in, lbf/in, in 
 """
 from __future__ import annotations
 
-import argparse
-import csv
 import dataclasses
-import json
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Sequence
 
 import numpy as np
 
-from ..model import units as u
-from ..model.dynamics import CornerModel
-from ..model.elements import dual_rate_force, see_member_force
-from ..model.kinematics import Geometry, check_feasible
-from ..model.params import ConfigError, CornerParams, load_config
-from ..model.statics import quasi_static, sum_of_moments
+from ...model import units as u
+from ...model.dynamics import CornerModel
+from ...model.elements import dual_rate_force, gravity_offset_crossover_deflection, see_member_force
+from ...model.kinematics import Geometry, check_feasible
+from ...model.params import ConfigError, CornerParams
+from ...model.statics import quasi_static, sum_of_moments
 
 Array = np.ndarray
 
@@ -505,10 +503,12 @@ class SpringGrid:
 
 
 def ring_distance(go: Any, k_upper: Array, k_lower: Array, preload: Array, x_c: Array) -> Array:
-    """Crossover ring distance d_CRs that gives crossover deflection x_c (eq. 3.20 solved for d_CRs)."""
+    """Crossover ring distance d_CRs that gives crossover deflection x_c: eq. 3.20
+    (:func:`~vertex_suspension.model.elements.gravity_offset_crossover_deflection`) is linear in
+    d_CRs with slope -k_1 / k_eq, so d_CRs = (x_c(d_CRs = 0) - x_c) k_eq / k_1."""
     keq = 1.0 / (1.0 / k_upper + 1.0 / k_lower)
-    return (go.preload_zero_line + go.spring_lengths[0] - go.connector_stickout
-            + preload * keq / k_lower - x_c * keq / k_upper)
+    x0 = gravity_offset_crossover_deflection(go, k_upper, k_lower, preload, np.zeros_like(np.asarray(x_c, float)))
+    return (x0 - x_c) * keq / k_upper
 
 
 def dual_rate_interlocks(go: Any, k_upper: Array, k_lower: Array, preload: Array, ring: Array) -> dict[str, Array]:
@@ -519,9 +519,7 @@ def dual_rate_interlocks(go: Any, k_upper: Array, k_lower: Array, preload: Array
     base (d_CRs >= 0) and below the preload rings, which the preload has threaded
     ``preload_zero_line + preload`` down (the preload rings cannot pass the crossover rings).
     """
-    keq = 1.0 / (1.0 / k_upper + 1.0 / k_lower)
-    x_c = (go.preload_zero_line + go.spring_lengths[0] - go.connector_stickout
-           + preload * keq / k_lower - ring) * k_upper / keq
+    x_c = gravity_offset_crossover_deflection(go, k_upper, k_lower, preload, ring)
     return {"crossover_positive": x_c > 0.0,
             "crossover_within_stroke": x_c <= go.travel,
             "rings_on_thread": ring >= 0.0,
@@ -812,140 +810,3 @@ def summary(p: CornerParams, res: SearchResult, springs_only: SearchResult | Non
                              for b in springs_only.best[kind]]
             for kind in springs_only.best}
     return out
-
-
-# ---------------------------------------------------------------------------------------------
-# Outputs
-# ---------------------------------------------------------------------------------------------
-def _spring_text(c: dict[str, Any] | None) -> str:
-    if c is None:
-        return "none stable"
-    if c["kind"] == "single":
-        return f"k {c['rate_lbf_per_in']:g}, preload {c['preload_in']:g}"
-    return (f"{c['k_upper_lbf_per_in']:g}/{c['k_lower_lbf_per_in']:g}, preload {c['preload_in']:g}, "
-            f"x_c {c['crossover_deflection_in']:g} (rings {c['rate_changeover_in']:.3f})")
-
-
-def _cfg_text(c: dict[str, Any] | None) -> str:
-    if c is None:
-        return "none stable"
-    lv = c["lever"]
-    spring = _spring_text(c)
-    return (f"{spring}; act arm {lv['act_arm_offset_in']:+g}/{lv['act_bracket_height_in']:+g}, "
-            f"spring arm {lv['spring_arm_offset_in']:+g}/{lv['spring_bracket_height_in']:+g}")
-
-
-def write_outputs(doc: dict[str, Any], out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "design.json").write_text(json.dumps(doc, indent=2))
-    rows = []
-    for k, w in enumerate(doc["weights_lbf"]):
-        s, d = doc["single_rate"][k], doc["dual_rate"][k]
-        ab = doc["as_built"][k]
-        rows.append({"weight_lbf": w,
-                     "single_peak_in_lbf": "" if s is None else s["peak_moment_in_lbf"],
-                     "single_config": _cfg_text(s),
-                     "dual_peak_in_lbf": "" if d is None else d["peak_moment_in_lbf"],
-                     "dual_config": _cfg_text(d),
-                     "as_built_min_in_lbf": ab["min_moment_in_lbf"],
-                     "as_built_ok": ab["stable"] and ab.get("actuator_within_rating", False)})
-    with open(out / "design.csv", "w", newline="") as fh:
-        wr = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        wr.writeheader()
-        wr.writerows(rows)
-    lines = [f"# Component search (chapter 2.3.5), wheel moment: {doc['wheel_moment']}", "",
-             "| weight [lbf] | best single-rate peak [in lbf] | single-rate configuration "
-             "| best dual-rate peak [in lbf] | dual-rate configuration | as built: min M_total [in lbf] |",
-             "|---:|---:|---|---:|---|---:|"]
-    for r in rows:
-        lines.append(f"| {r['weight_lbf']:g} | {r['single_peak_in_lbf'] or '-'} | {r['single_config']} "
-                     f"| {r['dual_peak_in_lbf'] or '-'} | {r['dual_config']} | {r['as_built_min_in_lbf']} |")
-    lines += ["", "Arms: offset/bracket height [in] of the actuator and spring arm points; "
-              "springs: rates [lbf/in], preload and crossover deflection [in], crossover ring distance [in]."]
-    if "as_built_lever" in doc:
-        al = doc["as_built_lever"]
-        lines += ["", "## Spring replacement only (lever as built)", "",
-                  "| weight [lbf] | best single-rate peak [in lbf] | spring | best dual-rate peak [in lbf] | spring |",
-                  "|---:|---:|---|---:|---|"]
-        for k, w in enumerate(doc["weights_lbf"]):
-            s, d = al["single_rate"][k], al["dual_rate"][k]
-            lines.append(f"| {w:g} | {'-' if s is None else s['peak_moment_in_lbf']} | {_spring_text(s)} "
-                         f"| {'-' if d is None else d['peak_moment_in_lbf']} | {_spring_text(d)} |")
-    (out / "design.md").write_text("\n".join(lines) + "\n")
-    plot(doc, out / "design_fig2_23.png")
-    if "as_built_lever" in doc:
-        plot({**doc, **doc["as_built_lever"]}, out / "design_fig2_23_as_built_lever.png",
-             "spring replacement only, lever as built")
-
-
-def plot(doc: dict[str, Any], path: Path, note: str = "") -> None:
-    """Figure 2.23: best single-rate against best dual-rate peak moment over weight."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    w = np.array(doc["weights_lbf"])
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
-    for key, label, colour, y0 in (("single_rate", "single-rate", "tab:orange", 0.02),
-                                   ("dual_rate", "dual-rate", "tab:blue", 0.06)):
-        pk = np.array([np.nan if c is None else c["peak_moment_in_lbf"] for c in doc[key]], float)
-        ax.plot(w, pk, "o-", color=colour, label=f"best {label}")
-        none = np.isnan(pk)
-        if none.any():
-            ax.plot(w[none], np.full(none.sum(), y0), "x", color=colour, markersize=9, mew=2,
-                    transform=ax.get_xaxis_transform(), clip_on=False,
-                    label=f"no stable {label} configuration")
-    ax.set_xlabel("total vehicle weight [lbf]")
-    ax.set_ylabel("peak moment sum M_total [in lbf]")
-    ax.set_title(f"Best spring replacement per weight (wheel moment: {doc['wheel_moment']})"
-                 + (f"\n{note}" if note else ""), fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def _parse_weights(text: str | None) -> list[float] | None:
-    if not text:
-        return None
-    if ":" in text:
-        a, b, s = (float(x) for x in text.split(":"))
-        return [float(x) for x in np.arange(a, b + 1e-9, s)]
-    return [float(x) for x in text.split(",")]
-
-
-def cmd_design(config: str | None = None, out: str = "out/design", corner: str = "fr",
-               wheel_moment: str = "conservative", weights: Sequence[float] | None = None,
-               grid: str = "full", quiet: bool = False) -> int:
-    """Run the chapter 2.3.5 search and write design.json, design.csv, design.md and the figure."""
-    p = load_config(config).corner(corner)
-    space = DesignSpace.small() if grid == "small" else DesignSpace()
-    res = search(p, space, weights, wheel_moment)
-    springs_only = search(p, as_built_lever_space(space), weights, wheel_moment)
-    doc = summary(p, res, springs_only)
-    write_outputs(doc, Path(out))
-    if not quiet:
-        print(f"design: {res.counts['geometries_ok']} of {res.counts['geometries']} lever placements pass the "
-              f"geometric checks; springs {res.counts['springs_ok']}; {res.seconds:.1f} s "
-              f"(wheel moment: {wheel_moment})")
-        for k, w in enumerate(doc["weights_lbf"]):
-            s, d = doc["single_rate"][k], doc["dual_rate"][k]
-            fmt = lambda c: "none stable" if c is None else f"{c['peak_moment_in_lbf']:.0f}"  # noqa: E731
-            print(f"  {w:6.0f} lbf  single {fmt(s):>12}  dual {fmt(d):>12}")
-        print(f"wrote {Path(out) / 'design.json'}")
-    return 0
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    ap = sub.add_parser("design", help="chapter 2.3.5 component search (mounts and parallel spring)")
-    ap.add_argument("--config", help="configuration YAML (default: bundled config/vertex.yaml)")
-    ap.add_argument("--out", required=True, help="output directory")
-    ap.add_argument("--corner", default="fr", choices=("fr", "fl", "rr", "rl"))
-    ap.add_argument("--wheel-moment", default="conservative", choices=WHEEL_MOMENTS,
-                    help="stability criterion: eq. 2.6 (conservative, the chapter's) or the exact "
-                         "moment of the weight (kinematic)")
-    ap.add_argument("--weights", help="total weights [lbf]: 'a:b:step' or 'w1,w2,...' (default 1800:3600:100)")
-    ap.add_argument("--grid", default="full", choices=("full", "small"), help="grid resolution")
-    ap.set_defaults(handler=lambda a: cmd_design(a.config, a.out, a.corner, a.wheel_moment,
-                                                 _parse_weights(a.weights), a.grid))
