@@ -159,16 +159,66 @@ def test_dual_rate_interlocks(corner):
     assert ring[0] == pytest.approx(go.rate_changeover, abs=1e-12)
     assert all(v[0] for v in D.dual_rate_interlocks(go, k1, k2, arr(go.preload), ring).values())
     cases = {  # (preload, ring distance) [in] -> the interlock that refuses it
-        (6.0, 8.0): "preload_rings_above_crossover_rings",     # the preload rings would pass the crossover rings
         (1.0, 16.0): "crossover_positive",                     # rings below the slider's rest position
-        (1.0, 2.6): "crossover_within_stroke",                 # crossover beyond the 14 in stroke
+        (1.0, -0.5): "rings_on_thread",                        # above the connector base
+        (-0.5, 9.0): "preload_nonnegative",
     }
     for (xp, d), name in cases.items():
         locks = D.dual_rate_interlocks(go, k1, k2, arr(xp * u.IN), arr(d * u.IN))
         assert not locks[name][0], name
+    # admissible, reported by the notes: a crossover beyond the stroke (the rings never reached)
+    # and rings above the preload rings
+    for (xp, d), note in {(1.0, 2.6): "crossover_in_stroke", (6.0, 8.0): "rings_below_preload_rings"}.items():
+        args = (go, k1, k2, arr(xp * u.IN), arr(d * u.IN))
+        assert all(v[0] for v in D.dual_rate_interlocks(*args).values())
+        assert not D.dual_rate_notes(*args)[note][0]
     grid = D.spring_grid(corner, "dual", D.DesignSpace.small())
-    assert not grid.ok.all() and grid.ok.any()
-    assert np.all(grid.rate_changeover[grid.ok] >= go.preload_zero_line + grid.preload[grid.ok] - 1e-12)
+    assert grid.ok.all()          # the grid runs over crossover deflections 0 < x_c <= 10 in
+    assert np.all(D.gravity_offset_crossover_deflection(go, grid.k_upper, grid.k_lower, grid.preload,
+                                                        grid.rate_changeover)[grid.ok] > 0)
+
+
+def _raw_with(settings):
+    import copy
+
+    import yaml
+
+    from vertex_suspension.model.params import default_config_path
+    raw = yaml.safe_load(default_config_path().read_text())
+    out = copy.deepcopy(raw)
+    go = out["Gravity_Offset_Spring"]
+    go["spring_constants"] = [settings["k_upper"], settings["k_lower"]]
+    go["preload"], go["rate_changeover"] = settings["preload"], settings["crossover"]
+    return out
+
+
+def test_tool_interlocks_agree_with_the_configuration_checks():
+    """A setting the tools refuse is one parse_config (with check_feasible) refuses, and the other
+    way round: 400 random settings around and across every boundary, plus the inverted springs."""
+    from vertex_suspension.model.params import ConfigError, parse_config
+    from vertex_suspension.tools.tune import compute as T
+
+    rng = np.random.default_rng(13)
+    base = parse_config(_raw_with({"k_upper": 200.0, "k_lower": 400.0, "preload": 1.0, "crossover": 9.125}))
+    p = base.corner("fr")
+    cases = [{"k_upper": 400.0, "k_lower": 200.0, "preload": 1.0, "crossover": 9.125}]
+    for _ in range(400):
+        cases.append({"k_upper": float(rng.choice([-50.0, 100.0, 250.0, 500.0])),
+                      "k_lower": float(rng.choice([100.0, 300.0, 500.0])),
+                      "preload": float(rng.uniform(-0.5, 6.0)), "crossover": float(rng.uniform(-1.0, 22.0))})
+    agree = both_ok = 0
+    for c in cases:
+        try:
+            parse_config(_raw_with(c))
+            cfg_ok = True
+        except ConfigError:
+            cfg_ok = False
+        tool_ok = not T.interlock_violations(p, c)
+        agree += cfg_ok == tool_ok
+        both_ok += cfg_ok and tool_ok
+    assert agree == len(cases)
+    assert 50 < both_ok < len(cases) - 50                    # both sides of the boundary were drawn
+    assert not T.interlock_violations(p, cases[0])           # the inverted springs of section 4.1.4
 
 
 # --- the actuator constraint is the exact quasi-static force --------------------------------

@@ -64,10 +64,9 @@ def test_loss_prefers_meeting_every_criterion():
 def test_interlocks_refuse_impossible_settings(fr):
     assert T.interlock_violations(fr, {}) == []
     cases = {
-        (("preload", 6.0), ("crossover", 8.0)): "preload_rings_above_crossover_rings",
         (("crossover", 17.0),): "crossover_positive",
-        (("crossover", 2.0),): "crossover_within_stroke",
-        (("k_upper", 400.0), ("k_lower", 200.0)): "crossover_within_stroke",   # 19.6 in with the rings at 9.125
+        (("crossover", -1.0),): "rings_on_thread",
+        (("preload", -0.5),): "preload_nonnegative",
         (("damping", 1.0),): "not on the green list",
     }
     for settings, name in cases.items():
@@ -75,6 +74,12 @@ def test_interlocks_refuse_impossible_settings(fr):
         assert any(name in b for b in bad), (settings, bad)
         with pytest.raises(ConfigError, match="refused"):
             T.apply_settings(fr, dict(settings))
+    # the configuration accepts these, so the tools do too: the crossover beyond the stroke (the
+    # swapped 400/200 springs put it at 19.6 in with the rings at 9.125 in) and rings above the
+    # preload rings
+    for settings in ({"k_upper": 400.0, "k_lower": 200.0}, {"crossover": 2.0}, {"preload": 6.0, "crossover": 8.0}):
+        assert T.interlock_violations(fr, settings) == []
+    assert T.apply_settings(fr, {"k_upper": 400.0, "k_lower": 200.0}).go.crossover_deflection > fr.go.travel
     q = T.apply_settings(fr, {"preload": 2.0, "crossover": 10.0})
     assert q.go.preload == pytest.approx(2.0 * u.IN) and q.go.rate_changeover == pytest.approx(10.0 * u.IN)
     assert q.go.k_upper == fr.go.k_upper                     # not on the list: unchanged

@@ -512,20 +512,31 @@ def ring_distance(go: Any, k_upper: Array, k_lower: Array, preload: Array, x_c: 
 
 
 def dual_rate_interlocks(go: Any, k_upper: Array, k_lower: Array, preload: Array, ring: Array) -> dict[str, Array]:
-    """Physical interlocks of the dual-rate damper settings (eqs. 3.20-3.21, errata 2).
+    """The checks a set of dual-rate damper settings must pass: exactly those the configuration
+    applies to the same settings (:func:`vertex_suspension.model.params.parse_config`), so that
+    a setting the tools refuse is one a configuration file refuses, and the other way round.
 
-    The crossover deflection must be positive (the slider clears the crossover rings at rest)
-    and within the damper stroke; the crossover rings sit on the thread below the connector
-    base (d_CRs >= 0) and below the preload rings, which the preload has threaded
-    ``preload_zero_line + preload`` down (the preload rings cannot pass the crossover rings).
+    The crossover deflection of eq. 3.20 (errata 2) must be positive (the slider clears the
+    crossover rings at rest), the rings sit on the thread (d_CRs >= 0), the rates are positive
+    and the preload is not negative. A crossover beyond the stroke is admissible: the rings are
+    never reached and the spring acts at its series rate over the whole travel (the single-rate
+    springs of :func:`spring_grid` are set up this way); :func:`dual_rate_notes` reports it.
     """
     x_c = gravity_offset_crossover_deflection(go, k_upper, k_lower, preload, ring)
     return {"crossover_positive": x_c > 0.0,
-            "crossover_within_stroke": x_c <= go.travel,
             "rings_on_thread": ring >= 0.0,
-            "preload_rings_above_crossover_rings": ring >= go.preload_zero_line + preload,
             "rates_positive": (k_upper > 0.0) & (k_lower > 0.0),
             "preload_nonnegative": preload >= 0.0}
+
+
+def dual_rate_notes(go: Any, k_upper: Array, k_lower: Array, preload: Array, ring: Array) -> dict[str, Array]:
+    """Facts about admissible settings that change how the damper works but refuse nothing:
+    ``crossover_in_stroke`` (the rings are reached inside the damper's stroke) and
+    ``rings_below_preload_rings`` (d_CRs >= preload_zero_line + preload; neither the dissertation
+    nor the configuration makes it a rule)."""
+    x_c = gravity_offset_crossover_deflection(go, k_upper, k_lower, preload, ring)
+    return {"crossover_in_stroke": x_c <= go.travel,
+            "rings_below_preload_rings": ring >= go.preload_zero_line + preload}
 
 
 def spring_grid(p: CornerParams, kind: str, space: DesignSpace) -> SpringGrid:

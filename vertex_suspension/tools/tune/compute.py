@@ -18,9 +18,10 @@ name           configuration key               unit
 Spring rates can be restricted to the springs on the shelf (``--springs 150,200,400``). The
 settings are tied by the damper's interlocks (eqs. 3.20-3.21, errata 2,
 :func:`vertex_suspension.tools.design.compute.dual_rate_interlocks`): the crossover deflection follows from
-the ring distance, the preload and both rates; it must stay positive and within the stroke,
-and the preload rings cannot pass the crossover rings. Settings that break an interlock are
-refused (:func:`apply_settings`) and never proposed.
+the ring distance, the preload and both rates and must stay positive, the rings sit on the
+thread; these are the configuration's own checks, so the tools and a configuration file accept
+the same settings. A crossover beyond the stroke is admissible (the rings are never reached).
+Settings that break an interlock are refused (:func:`apply_settings`) and never proposed.
 
 The criteria are those of section 4.1.4, on the quasi-static force in the SEE (the load cell in
 the validation setup) over the FR sweep range of L12, -10.63 to 35.90 deg
@@ -179,6 +180,13 @@ def crossover_deflection(p: CornerParams, s: Mapping[str, Array]) -> Array:
     return gravity_offset_crossover_deflection(p.go, s["k_upper"], s["k_lower"], s["preload"], s["crossover"])
 
 
+def admissible(p: CornerParams, s: Mapping[str, Array]) -> Array:
+    """Which settings (SI arrays: ``k_upper``, ``k_lower``, ``preload``, ``crossover``) pass the
+    interlocks: the configuration's own checks (:func:`vertex_suspension.tools.design.compute.dual_rate_interlocks`)."""
+    locks = dual_rate_interlocks(p.go, s["k_upper"], s["k_lower"], s["preload"], s["crossover"])
+    return np.all(np.broadcast_arrays(*locks.values()), axis=0)
+
+
 # ---------------------------------------------------------------------------------------------
 # Fast, exact quasi-static profiles for many settings
 # ---------------------------------------------------------------------------------------------
@@ -293,8 +301,7 @@ def _evaluate(p: CornerParams, table: ProfileTable, cand: Mapping[str, Array], b
     """Loss of every candidate (config units in, refused ones get +inf) and the interlock mask."""
     n = cand["preload"].size
     si = {k: np.asarray(cand[k], float) * GREEN[k][1] for k in GREEN}
-    locks = dual_rate_interlocks(p.go, si["k_upper"], si["k_lower"], si["preload"], si["crossover"])
-    ok = np.all(list(locks.values()), axis=0)
+    ok = admissible(p, si)
     si["x_c"] = crossover_deflection(p, si)
     out = np.full(n, np.inf)
     deg = np.degrees(table.theta)
@@ -434,6 +441,8 @@ def document(p: CornerParams, res: TuneResult) -> dict[str, Any]:
         "recommended_all": {k: round(v, 6) for k, v in rec_full.items()},
         "crossover_deflection_in": {"current": round(p.go.crossover_deflection / u.IN, 4),
                                     "recommended": round(new.go.crossover_deflection / u.IN, 4)},
+        "crossover_in_stroke": {"current": bool(p.go.crossover_deflection <= p.go.travel),
+                                "recommended": bool(new.go.crossover_deflection <= new.go.travel)},
         "criteria_before": clean(res.before),
         "criteria_after": clean(res.after),
         "change_percent": {k: change(k) for k in CRITERIA if k != "zero_crossing_deg"},
