@@ -12,9 +12,9 @@ friction       Dahl friction with memory (state), a level per   Coulomb level pe
                direction, presliding hysteresis                 tanh-regularised
 stiction       reset-integrator stick-slip (Haessig-Friedland): static holding torque per impulse run,
                stuck spring + breakaway torque, states           released at the impulse
-geometry       caster-adjustment bar and pin: the over-wheel    factors on the swingarm and over-wheel
-               structure turns about its bolt until the bar     lengths
-               closes its loop; the bolt sits off the tip
+geometry       caster-adjustment bar loop with pin play and a   factors on the swingarm and over-wheel
+               finite bar stiffness: the over-wheel structure   lengths (a rigid wheel point)
+               turns about its bolt with the load and the angle
 mass           payload at a CG offset, shared by the lever rule load-share offset
 backlash       geometric gap in the actuator pin: the massless  dead zone in the member deflection
                lever floats (zero force) while the gap is open
@@ -140,31 +140,48 @@ class ResetIntegratorStiction(Injected):
 
 # ---------------------------------------------------------------------------------------------
 class CasterBar(Injected):
-    """The caster-adjustment bar (chapter 4, Figure 4.7): a bar from the swingarm to the
-    over-wheel structure (OWS), pinned in one of its drilled holes, locks the OWS, which turns
-    about its bolt. ``pin_offset`` lengthens the bar (a different hole), so the OWS turns until
-    the bar's loop closes; ``bolt_offset`` is where the bolt actually sits along the arm
-    (positive = inboard of the modelled tip). The wheel centre, its weight moment and the
-    inertia follow."""
+    """The caster-adjustment bar (chapter 4, Figure 4.7) as its own loop, with finite stiffness
+    and pin play: a bar from the swingarm to the over-wheel structure (OWS), pinned in one of
+    its drilled holes, holds the OWS, which turns about its bolt.
+
+    * ``pin_offset`` lengthens the bar (a different hole) and ``bolt_offset`` is where the bolt
+      actually sits along the arm (positive = inboard of the modelled tip): together they set
+      the assembly pose ``kappa``/``w0`` at which the bar has its rest length (no load);
+    * under load the weight on the wheel turns the OWS about its bolt against the bar: the bar
+      first takes up ``pin_play`` (total axial play of its two pins [m], a smoothed dead zone),
+      then stretches or shortens at ``bar_stiffness`` [N/m]. The massless OWS sits where the
+      weight's torque about the bolt balances the bar, solved at every swingarm angle.
+
+    The wheel point therefore moves with the load and with the angle (the torque of the weight
+    about the bolt changes sign where the OWS passes the vertical): no fixed pair of lengths,
+    the geometry candidate's model, reproduces it. The weight moment follows the moved wheel
+    (the OWS angle is at its energy minimum, so Q = -dV/dtheta at that angle), the bar's
+    strain energy is part of the potential, and the mass matrix follows the wheel's velocity,
+    the OWS's turning included. ``a very stiff bar without play is the rigid bar of the assembly pose."""
 
     name = "inj_geometry"
-    description = "caster-adjustment bar and pin (OWS turned by the bar loop closure)"
+    description = "caster-adjustment bar loop: pin play and a finite bar stiffness (OWS turned by the load)"
     defaults = {"pin_offset": 0.0, "bolt_offset": 0.0,
-                "bar_mount": 10.0 * u.IN, "bar_height": 3.0 * u.IN, "bar_ows": 9.0 * u.IN}
+                "bar_mount": 10.0 * u.IN, "bar_height": 3.0 * u.IN, "bar_ows": 9.0 * u.IN,
+                "bar_stiffness": 2.0e6, "pin_play": 0.0015}
+    #: the dead zone of the pin play is rounded over this length [m]
+    play_rounding = 2.5e-4
 
     def __init__(self, p: CornerParams, **params: float):
         super().__init__(p, **params)
+        if not (np.isfinite(self.bar_stiffness) and self.bar_stiffness > 0.0) or not self.pin_play >= 0.0:
+            raise ConfigError("caster bar: bar_stiffness must be finite and > 0, pin_play >= 0")
         r = p.rover
         lsw, low = r.swingarm_length, r.over_wheel_steering_length
         k0 = r.caster_angle - r.caster_reference_angle
-        bs = np.array([lsw - self.bar_mount, self.bar_height])    # bar pin on the swingarm
+        self.bs = np.array([lsw - self.bar_mount, self.bar_height])      # bar pin on the swingarm
         tip = np.array([lsw, 0.0])
-        uvec = lambda k: np.array([np.sin(k), -np.cos(k)])          # noqa: E731  bolt -> wheel
-        length0 = np.linalg.norm(bs - (tip + self.bar_ows * uvec(k0)))
-        tip2 = tip - np.array([self.bolt_offset, 0.0])
-        v = bs - tip2
+        length0 = np.linalg.norm(self.bs - (tip + self.bar_ows * _ows_dir(k0)))
+        self.tip2 = tip - np.array([self.bolt_offset, 0.0])
+        self.rest = float(length0 + self.pin_offset)
+        v = self.bs - self.tip2
         rr = np.linalg.norm(v)
-        c = (rr**2 + self.bar_ows**2 - (length0 + self.pin_offset) ** 2) / (2.0 * self.bar_ows)
+        c = (rr**2 + self.bar_ows**2 - self.rest**2) / (2.0 * self.bar_ows)
         if abs(c) > rr:
             raise ValueError("caster bar: no assembly for this pin and bolt offset")
         alpha = np.arctan2(v[1], v[0])
@@ -172,25 +189,100 @@ class CasterBar(Injected):
         cands = [alpha + np.arcsin(c / rr), alpha + np.pi - np.arcsin(c / rr)]
         kappa = min(cands, key=lambda kk: abs(np.angle(np.exp(1j * (kk - k0)))))
         self.kappa = float(kappa)
-        w = tip2 + low * uvec(kappa)
-        self.w0 = (float(w[0]), float(w[1]))
+        self.low = low
+        w = self.tip2 + low * _ows_dir(kappa)
+        self.w0 = (float(w[0]), float(w[1]))          #: the assembly pose (bar at rest length, no load)
+        self.m_load = p.sprung_share_mass + r.swingarm_mass
+
+    # -- the bar loop ---------------------------------------------------------------------------
+    def _bar(self, kappa: Array) -> tuple[Array, Array]:
+        """Bar length and d length / d kappa at OWS angle kappa."""
+        ux, uy = np.sin(kappa), -np.cos(kappa)
+        dx, dy = self.bs[0] - self.tip2[0] - self.bar_ows * ux, self.bs[1] - self.tip2[1] - self.bar_ows * uy
+        length = np.hypot(dx, dy)
+        dl = -(dx * self.bar_ows * np.cos(kappa) + dy * self.bar_ows * np.sin(kappa)) / length
+        return length, dl
+
+    def _phi(self, a: Array) -> Array:
+        e = self.play_rounding
+        return 0.5 * (a + np.sqrt(a * a + e * e))
+
+    def _Phi(self, a: Array) -> Array:
+        e = self.play_rounding
+        return 0.25 * a * a + 0.25 * (a * np.sqrt(a * a + e * e) + e * e * np.arcsinh(a / e))
+
+    def _stretch(self, s: Array) -> Array:
+        """Bar strain past the pin play: a dead zone of half-width pin_play / 2, rounded."""
+        h = 0.5 * self.pin_play
+        return np.sign(s) * (self._phi(np.abs(s) - h) - self._phi(-h))
+
+    def _strain_energy(self, s: Array) -> Array:
+        """k times the integral of the strain over the stretch, exactly."""
+        h = 0.5 * self.pin_play
+        a = np.abs(s)
+        return self.bar_stiffness * (self._Phi(a - h) - self._Phi(-h) - self._phi(-h) * a)
+
+    def _balance(self, kappa: Array, theta: Array) -> Array:
+        """dV/dkappa: the weight's torque about the bolt against the bar [N m]."""
+        g = self.p.rover.g
+        length, dl = self._bar(kappa)
+        z = self._stretch(length - self.rest)
+        return -g * self.m_load * self.low * np.sin(theta + kappa) + self.bar_stiffness * z * dl
+
+    def ows_angle(self, theta: Array) -> Array:
+        """The OWS angle in the swingarm frame at each swingarm angle (bisection on the balance)."""
+        theta = np.asarray(theta, float)
+        lo = np.full_like(theta, self.kappa - 0.3)
+        hi = np.full_like(theta, self.kappa + 0.3)
+        f_lo = self._balance(lo, theta)
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            f_mid = self._balance(mid, theta)
+            left = np.sign(f_mid) == np.sign(f_lo)
+            lo, f_lo, hi = np.where(left, mid, lo), np.where(left, f_mid, f_lo), np.where(left, hi, mid)
+        return 0.5 * (lo + hi)
+
+    def wheel_point(self, theta: Array) -> tuple[Array, Array]:
+        """Wheel centre in the swingarm frame at each swingarm angle [m]."""
+        kappa = self.ows_angle(theta)
+        return self.tip2[0] + self.low * np.sin(kappa), self.tip2[1] - self.low * np.cos(kappa)
+
+    def bar_energy(self, theta: Array) -> Array:
+        length, _ = self._bar(self.ows_angle(theta))
+        return self._strain_energy(length - self.rest)
 
     def _w(self, theta: Array):
         c, s = np.cos(theta), np.sin(theta)
+        x0, y0 = self.wheel_point(theta)
         n0 = nominal_wheel0(self.p)
-        return (self.w0[0] * c - self.w0[1] * s, self.w0[0] * s + self.w0[1] * c,
-                n0[0] * c - n0[1] * s, n0[0] * s + n0[1] * c)
+        return (x0 * c - y0 * s, x0 * s + y0 * c, n0[0] * c - n0[1] * s, n0[0] * s + n0[1] * c)
 
     def generalized_force(self, k: Snapshot) -> Array:
         return moved_wheel_gravity(self.p, *self._w(k.theta))[0]
 
     def potential(self, k: Snapshot) -> Array:
-        return moved_wheel_gravity(self.p, *self._w(k.theta))[1]
+        return moved_wheel_gravity(self.p, *self._w(k.theta))[1] + self.bar_energy(k.theta)
 
     def mass_correction(self, theta: Array):
-        m1, dm1 = wheel_mass_terms(self.p, theta, self.w0)
+        """M and dM/dtheta of the masses with the wheel at its moved point (the rigid-rotation form
+        of :func:`~vertex_suspension.model.loads.wheel_mass_terms` at each angle's OWS pose, dM by
+        central differences), minus the nominal wheel's. The OWS's own turning rate is left out
+        of the kinetic energy: across the pin play it turns by about 0.4 deg within a few
+        hundredths of a degree of swingarm travel, which would make the inertia spike; any
+        smooth M(theta) with its own derivative keeps the energy balance."""
+        theta = np.asarray(theta, float)
+        h = 1e-4
+
+        def mass(th: Array) -> Array:
+            return wheel_mass_terms(self.p, th, self.wheel_point(th))[0]
+
         m0, dm0 = wheel_mass_terms(self.p, theta, nominal_wheel0(self.p))
-        return m1 - m0, dm1 - dm0
+        return mass(theta) - m0, (mass(theta + h) - mass(theta - h)) / (2 * h) - dm0
+
+
+def _ows_dir(kappa: float) -> np.ndarray:
+    """Unit vector from the bolt to the wheel centre at OWS angle kappa (swingarm frame)."""
+    return np.array([np.sin(kappa), -np.cos(kappa)])
 
 
 def caster_bar_for_wheel(p: CornerParams, wheel0: tuple[float, float]) -> dict[str, float]:
