@@ -11,4 +11,6 @@ sim slope --seed 2 --out slope
 for i in 0 1 2 3 4 5 6 7; do
   sim impulses --index "$i" --seed "$((10 + i))" --out "impulse_0$i"
 done
+# the largest impulse the model keeps within the travel, at L15's torque scale (docs/paper_fidelity.md)
+sim impulses --height 0 --magnitude 16000 --corner fl --seed 30 --out impulse_l15
 du -sh . | sed 's/\t.*/ in bags\//'
