@@ -267,14 +267,15 @@ def rows_sweep(cfg: VertexConfig, s: PaperSettings) -> list[Row]:
         paper = float(np.mean(other[key]))
         rows.append(Row(f"t23_{key}", "t23", f"Table 2.3: {key} angle of the SEE-fitted corners (FL/RR/RL mean) "
                         "at the FR sweep's actuator lengths", "deg", paper, th_fl[j],
-                        [float(min(other[key])), float(max(other[key]))], False, "+-1 deg",
+                        None, False, "+-1 deg",
                         verdict(th_fl[j], paper - 1.0, paper + 1.0),
-                        ("the model's SEE corners sit where the rigidised FR corner sits: the strap side (3800 lbf/in) "
-                         "is as stiff as the load cell, and the SEE never reaches its 550 lbf preload in the sweep; "
-                         "the measured spread (FR -10.63..35.90) needs per-corner commands or payload, "
-                         "which the dissertation does not publish")
+                        ("at FR's actuator lengths the model's SEE corners sit lower than the rigidised FR corner "
+                         "(their strap side must stretch by its preload, 550 lbf at 3800 lbf/in, before it carries "
+                         "tension, where the load cell carries it from zero); measured, they reach higher, so the "
+                         "load cell's rigidisation, the dissertation's explanation, moves them the other way in the "
+                         "model, and the per-corner commands and payload it would need are unpublished")
                         if abs(th_fl[j] - paper) > 1.0 else "",
-                        {"fr_deg": float(np.degrees([lo, hi][j])), "corners": list(other[key])}))
+                        {"fr_deg": float(np.degrees([lo, hi][j])), "corners_fl_rr_rl": list(other[key])}))
     return rows
 
 
