@@ -36,7 +36,7 @@ def test_paper_command_writes_every_row_and_the_summary(paper_run):
     rows = doc["rows"]
     assert rows and all(REQUIRED <= set(r) for r in rows)
     ids = {r["id"] for r in rows}
-    # one row per result the issue lists: chapter 2, 2.3.5, Tables 2.2 / 2.3, L13, L14, L15, 4.1.4
+    # one row per quantitative result: chapter 2, 2.3.5, Tables 2.2 / 2.3, L13, L14, L15, 4.1.4
     for rid in ("ch2_fig2_20", "d235_single_limit", "d235_dual_all", "d235_dual_lower", "t22_mean", "t22_std",
                 "t23_min", "l13_hysteresis", "l14_swingarm_length", "l14_sprung", "l15_impulse", "414_tension",
                 "414_compression", "414_slope", "414_cv", "414_q", "414_rates_shelf", "414_rates_free"):
@@ -121,7 +121,7 @@ def test_the_shelf_optimiser_picks_the_dissertations_inverted_springs(fr):
 
 
 def test_swapping_the_rates_alone_cannot_move_the_compression(fr):
-    """The issue's finding, by the model: with rings and preload as before, 400/200 keeps k_eq and
+    """The finding, by the model: with rings and preload as before, 400/200 keeps k_eq and
     the preload force, so the compression at the bottom of the sweep is unchanged."""
     q = T.apply_settings(fr, {"k_upper": 400.0, "k_lower": 200.0})
     assert q.go.k_eq == pytest.approx(fr.go.k_eq) and q.go.preload_force == pytest.approx(fr.go.preload_force)
