@@ -20,7 +20,7 @@ def update_values(text: str, values: Mapping[str, Mapping[str, Any]]) -> str:
         m = re.match(r"^([A-Za-z_]+):\s*(#.*)?$", line)
         if m:
             section = m.group(1)
-        km = re.match(r"^(\s+)([A-Za-z_]+):(\s*)([^#\n]*?)(\s*)(#.*)?(\n?)$", line)
+        km = re.match(r"^(\s+)([A-Za-z_]+):([ \t]*)([^#\n]*?)([ \t]*)(#.*)?(\n?)$", line)
         if km and section in values and km.group(2) in values[section]:
             indent, key, sp, _, sp2, comment, nl = km.groups()
             new = f"{indent}{key}:{sp or ' '}{_fmt(values[section][key])}"
