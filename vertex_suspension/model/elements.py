@@ -127,21 +127,6 @@ class GravityLoad(ForceElement):
 
 
 # ---------------------------------------------------------------------------------------------
-def gravity_offset_crossover_deflection(go: GOParams | Any, k_upper: Array, k_lower: Array, preload: Array,
-                                        rings: Array) -> Array:
-    """Damper deflection at which the slider meets the crossover rings (eq. 3.20, errata 2) [m].
-
-    ``zero_line + L_upper - stickout + x_p k_eq / k_2 - x_c k_eq / k_1 - d_CRs = 0`` solved for
-    x_c, for any settings (arrays broadcast): the rates ``k_upper``, ``k_lower``, the preload
-    ``preload`` and the crossover ring distance ``rings``; the fixed lengths come from ``go``.
-    The one home of eq. 3.20 for the tools (:class:`~vertex_suspension.model.params.GOParams`
-    evaluates the configured settings).
-    """
-    keq = 1.0 / (1.0 / k_upper + 1.0 / k_lower)
-    return (go.preload_zero_line + go.spring_lengths[0] - go.connector_stickout
-            + preload * keq / k_lower - rings) * k_upper / keq
-
-
 def dual_rate_force(x: Array, go: GOParams | Any) -> Array:
     """GO spring compression force at damper deflection x (eq. 2.4, 3.16, 3.18) [N].
 

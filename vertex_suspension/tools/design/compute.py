@@ -55,9 +55,10 @@ import numpy as np
 
 from ...model import units as u
 from ...model.dynamics import CornerModel
-from ...model.elements import dual_rate_force, gravity_offset_crossover_deflection, see_member_force
+from ...model.elements import dual_rate_force, see_member_force
 from ...model.kinematics import Geometry, check_feasible
-from ...model.params import ConfigError, CornerParams
+from ...model.params import ConfigError, CornerParams, rate_changeover_for
+from ...model.params import crossover_deflection as gravity_offset_crossover_deflection
 from ...model.statics import quasi_static, sum_of_moments
 
 Array = np.ndarray
@@ -503,12 +504,9 @@ class SpringGrid:
 
 
 def ring_distance(go: Any, k_upper: Array, k_lower: Array, preload: Array, x_c: Array) -> Array:
-    """Crossover ring distance d_CRs that gives crossover deflection x_c: eq. 3.20
-    (:func:`~vertex_suspension.model.elements.gravity_offset_crossover_deflection`) is linear in
-    d_CRs with slope -k_1 / k_eq, so d_CRs = (x_c(d_CRs = 0) - x_c) k_eq / k_1."""
-    keq = 1.0 / (1.0 / k_upper + 1.0 / k_lower)
-    x0 = gravity_offset_crossover_deflection(go, k_upper, k_lower, preload, np.zeros_like(np.asarray(x_c, float)))
-    return (x0 - x_c) * keq / k_upper
+    """Crossover ring distance d_CRs that gives crossover deflection x_c: eq. 3.20 solved the
+    other way (:func:`~vertex_suspension.model.params.rate_changeover_for`)."""
+    return rate_changeover_for(go, k_upper, k_lower, preload, x_c)
 
 
 def dual_rate_interlocks(go: Any, k_upper: Array, k_lower: Array, preload: Array, ring: Array) -> dict[str, Array]:

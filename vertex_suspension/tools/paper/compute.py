@@ -192,7 +192,8 @@ def rows_design(cfg: VertexConfig, s: PaperSettings) -> tuple[list[Row], dict[st
         Row("d235_single_limit", "d235", "heaviest rover with a stable single-rate replacement", "lbf", 2900.0,
             single, band_s, False, "2800..3000 (about 2900)", verdict(single, 2800.0, 3000.0, band_s),
             ("the placement grid is unpublished: with the lever as built the limit is "
-             f"{single_fixed:.0f} lbf, with every bracket of the grid {single:.0f} lbf; the chapter's grid lies between"),
+             f"{single_fixed:.0f} lbf, with every bracket of the grid {single:.0f} lbf; "
+             "the chapter's grid lies between"),
             {"lever_as_built": single_fixed, "bracket_grid": single, "grid": s.design_grid}),
         Row("d235_dual_all", "d235", "heaviest rover with a stable dual-rate replacement", "lbf", 3600.0,
             dual, sorted([dual_fixed, dual]), False, ">= 3600 (every weight)",
@@ -323,7 +324,8 @@ def rows_hysteresis(cfg: VertexConfig, s: PaperSettings) -> list[Row]:
     return [Row("l13_hysteresis", "l13", "L13: force hysteresis between the sweep directions (median over angle bins)",
                 "lbf", [150.0, 220.0], med, band, False, "150..220", verdict(med, 150.0, 220.0, band),
                 ("the configured pivot friction and damping (unpublished) give too little; an extra Coulomb pivot "
-                 f"torque of about {need:.0f} N m per direction ({need / u.IN_LBF:.0f} in lbf; the diagnosis's friction "
+                 f"torque of about {need:.0f} N m per direction ({need / u.IN_LBF:.0f} in lbf; "
+                 "the diagnosis's friction "
                  "candidate) brings the median to 185 lbf") if med < 150.0 else "",
                 {"extra_coulomb_torque_Nm": need, "bins_deg": c.tolist(), "gap_lbf": h.tolist()})]
 
@@ -410,8 +412,10 @@ def rows_l15(cfg: VertexConfig, s: PaperSettings) -> list[Row]:
     return [Row("l15_impulse", "l15", "L15: peak swingarm angle under the training impulse (165,000 in lbf, 0.22 s)",
                 "deg", f"within the travel (<= {top:g})", peaks[mid], band, False, f"<= {top:g}",
                 verdict(peaks[mid], -np.inf, top, band),
-                (f"an angular impulse of {L15_TORQUE * L15_DURATION:.0f} N m s on the model's {float(m_eff):.0f} kg m^2 "
-                 f"corner starts the swingarm at about {omega:.1f} rad/s; the rubber stop cannot hold that. The largest "
+                (f"an angular impulse of {L15_TORQUE * L15_DURATION:.0f} N m s on the model's "
+                 f"{float(m_eff):.0f} kg m^2 "
+                 f"corner starts the swingarm at about {omega:.1f} rad/s; the rubber stop cannot hold that. "
+                 "The largest "
                  f"impulse the model keeps within its travel is {best:.0f} N m for 0.22 s ({best / L15_TORQUE:.0%} of "
                  "L15) at the most favourable height; section 3.3.6.1's stop radius and bushing reading "
                  "make it worse, not better") if peaks[mid] > top else "",

@@ -46,9 +46,10 @@ import numpy as np
 from ...model import units as u
 from ..design.compute import dual_rate_interlocks
 from ...model.dynamics import CornerModel
-from ...model.elements import GravityLoad, dual_rate_force, gravity_offset_crossover_deflection
+from ...model.elements import GravityLoad, dual_rate_force
 from ..landmarks.compute import SWEEP_RANGE_DEG
 from ...model.params import ConfigError, CornerParams
+from ...model.params import crossover_deflection as gravity_offset_crossover_deflection
 from ...model.statics import quasi_static
 
 Array = np.ndarray
