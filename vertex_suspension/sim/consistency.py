@@ -1,12 +1,24 @@
 """Monte-Carlo consistency of the corner filter (NEES and NIS), on SYNTHETIC data.
 
-Each run simulates an obstacle-impulse scenario whose truth follows the filter's own
-stochastic model: the wheel torque is the filter's Gauss-Markov process (stationary start)
-plus a deterministic obstacle impulse the filter does not know about; the drive's offset is
-drawn from the filter's prior; the encoder is quantised. The run is recorded through the
-synthetic sensors and filtered through the full pipeline (glitch filter included). Averaged
-over runs, the NEES of the state and the NIS of the encoder updates should lie inside their
-95 % chi-square bands; :func:`monte_carlo` reports the fraction of steps that do.
+Each run simulates an obstacle-impulse scenario: a deterministic obstacle impulse the filter
+does not know about, plus a wheel-torque disturbance, either
+
+* ``disturbance="model"``: the filter's own Gauss-Markov process (stationary start), or
+* ``disturbance="terrain"``: a process the filter does not run (random half-sine bumps at
+  Poisson times on a slow Gauss-Markov drift, :func:`terrain_torque`), so that a consistent
+  result is not just the filter agreeing with its own model;
+
+the drive's offset is drawn from the filter's prior; the encoder is quantised. The run is
+recorded through the synthetic sensors and filtered through the full pipeline (glitch filter
+included). Averaged over runs, the NEES of the state and the NIS of the encoder updates should
+lie inside their 95 % chi-square bands; :func:`monte_carlo` reports the fraction of steps that
+do.
+
+Random streams: the disturbance is drawn from its own stream (``default_rng([seed, 1])``),
+independent of the sensor noise (``record(..., seed=seed)``). An earlier version drew both
+from one seed, so that the encoder's velocity-channel noise at each sample was the very normal
+deviate that drove the torque about to act: the velocity innovations then looked 3x too
+small. ``shared_stream=True`` reproduces that bug (a regression test keeps it visible).
 """
 from __future__ import annotations
 
@@ -44,15 +56,53 @@ class ConsistencyResult:
         return float(np.mean((self.nis >= lo) & (self.nis <= hi)))
 
 
+def gauss_markov(rng: np.random.Generator, n: int, sigma: float, corr: float, dt: float = 0.01) -> np.ndarray:
+    """A first-order Gauss-Markov sequence (stationary start), one value per dt."""
+    a = np.exp(-dt / corr)
+    out = np.empty(n)
+    out[0] = rng.normal(0.0, sigma)
+    w = rng.normal(0.0, sigma * np.sqrt(1.0 - a * a), n)
+    for k in range(1, n):
+        out[k] = a * out[k - 1] + w[k]
+    return out
+
+
+def terrain_torque(rng: np.random.Generator, n: int, dt: float = 0.01, rate: float = 1.0,
+                   bump_sigma: float = 400.0, bump_length: tuple[float, float] = (0.05, 0.3),
+                   drift_sigma: float = 150.0, drift_corr: float = 1.5) -> np.ndarray:
+    """A wheel torque the filter does not model [N m], one value per dt: half-sine bumps of
+    normal amplitude (sd ``bump_sigma``) and uniform length at Poisson times (``rate`` per s),
+    on a slow Gauss-Markov drift (``drift_sigma``, ``drift_corr``). Neither its spectrum nor its
+    distribution is the filter's Gauss-Markov process (sigma 500 N m, 0.2 s)."""
+    t = dt * np.arange(n)
+    out = gauss_markov(rng, n, drift_sigma, drift_corr, dt)
+    n_bumps = rng.poisson(rate * n * dt)
+    for start, length, amp in zip(rng.uniform(0.0, n * dt, n_bumps), rng.uniform(*bump_length, n_bumps),
+                                  rng.normal(0.0, bump_sigma, n_bumps)):
+        inside = (t >= start) & (t < start + length)
+        out[inside] += amp * np.sin(np.pi * (t[inside] - start) / length)
+    return out
+
+
 def _one_run(args) -> tuple[np.ndarray, np.ndarray]:
-    p, truth_settings, filter_settings, duration, magnitude, pulse, t0, theta_deg, seed, n_steps, glitches = args
-    rng = np.random.default_rng(seed)
+    (p, truth_settings, filter_settings, duration, magnitude, pulse, t0, theta_deg, seed, n_steps, glitches,
+     disturbance, shared_stream) = args
     dt = 0.01
-    a = np.exp(-dt / truth_settings.tau_corr)
-    dist = np.empty(int(duration / dt) + 2)
-    dist[0] = rng.normal(0.0, truth_settings.tau_sigma)
-    for k in range(1, dist.size):
-        dist[k] = a * dist[k - 1] + rng.normal(0.0, truth_settings.tau_sigma * np.sqrt(1.0 - a * a))
+    # the disturbance's own stream, independent of the sensor noise drawn by record(seed=seed)
+    rng = np.random.default_rng(seed if shared_stream else [seed, 1])
+    n = int(duration / dt) + 2
+    if disturbance == "model":
+        dist = gauss_markov(rng, n, truth_settings.tau_sigma, truth_settings.tau_corr, dt)
+        if shared_stream:      # the old harness: one normal per step, the same as the sensors' first draws
+            rng = np.random.default_rng(seed)
+            a = np.exp(-dt / truth_settings.tau_corr)
+            dist[0] = rng.normal(0.0, truth_settings.tau_sigma)
+            for k in range(1, n):
+                dist[k] = a * dist[k - 1] + rng.normal(0.0, truth_settings.tau_sigma * np.sqrt(1.0 - a * a))
+    elif disturbance == "terrain":
+        dist = terrain_torque(rng, n, dt)
+    else:
+        raise ValueError(f"disturbance must be 'model' or 'terrain', not {disturbance!r}")
     model = CornerModel(p)
     sc = impulse_scenario(model, theta_deg=theta_deg, magnitude=magnitude, duration=pulse, t0=t0,
                           t_end=duration, disturbance=dist)
@@ -70,14 +120,21 @@ def _one_run(args) -> tuple[np.ndarray, np.ndarray]:
 def monte_carlo(p: CornerParams, runs: int = 50, duration: float = 10.0, magnitude: float = 1500.0,
                 pulse: float = 0.1, t0: float = 2.0, theta_deg: float = 15.0,
                 settings: EstimatorSettings | None = None, q_scale: float = 1.0, seed: int = 0,
-                workers: int = 2, glitches: bool = True) -> ConsistencyResult:
+                workers: int = 2, glitches: bool = True, disturbance: str = "model",
+                shared_stream: bool = False) -> ConsistencyResult:
     """NEES/NIS over ``runs`` seeded runs. ``q_scale`` scales the *filter's* process noise
-    only (the truth keeps the nominal model): ``q_scale = 0.1`` is the negative control."""
+    only (the truth keeps the nominal model): ``q_scale = 0.1`` is the negative control.
+    ``disturbance``: "model" (the filter's torque process) or "terrain" (one it does not run);
+    ``shared_stream``: reproduce the old harness bug (one random stream for the disturbance and
+    the sensors; only with "model")."""
+    if disturbance not in ("model", "terrain"):
+        raise ValueError(f"disturbance must be 'model' or 'terrain', not {disturbance!r}")
     truth = settings or EstimatorSettings(offset_sigma0=0.1 * u.IN)
     filt = replace(truth, tau_sigma=truth.tau_sigma * np.sqrt(q_scale),
                    q_theta_dot=truth.q_theta_dot * q_scale, offset_walk=truth.offset_walk * np.sqrt(q_scale))
     n_steps = int(round(duration / 0.01)) - 5
-    jobs = [(p, truth, filt, duration, magnitude, pulse, t0, theta_deg, seed + i, n_steps, glitches)
+    jobs = [(p, truth, filt, duration, magnitude, pulse, t0, theta_deg, seed + i, n_steps, glitches,
+             disturbance, shared_stream)
             for i in range(runs)]
     if workers > 1:
         with ProcessPoolExecutor(workers) as ex:
