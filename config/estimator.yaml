@@ -53,5 +53,9 @@
     max_force_sigma: 1334.46648457815
     # sag margin invalid above this uncertainty [N m] (1.0 .. 1000000.0)
     max_moment_sigma: 372.84993579113507
+    # model-gap monitor: windowed NIS and whiteness tests of the innovations; /diagnostics and c/model_consistency; phi, forces and margins invalid while inconsistent [-]
+    model_monitor: false
+    # add the uncertain-parameter (consider) term to the one-sigma of phi, the forces, the wheel load and the offset [-]
+    consider_parameters: false
     # history depth of the subscriptions (sensor-data QoS: best effort, volatile) and of the reliable output publishers [-] (1 .. 1000); read at start only
     qos_depth: 10

@@ -22,6 +22,7 @@ import numpy as np
 from ..model.dynamics import CornerModel
 from .corner import CornerEstimate, CornerEstimator, EstimatorSettings
 from .glitch import HeldWhileDriven, StuckDetector, make_channel_guard, make_glitch_filter
+from .monitor import CornerMonitor, MonitorSettings
 
 
 @dataclass
@@ -32,6 +33,9 @@ class PipelineSettings:
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     glitch_k: float = 6.0
     glitch_lookahead: int = 2
+    #: the model-gap monitor (:mod:`.monitor`); None: off. While it reports ERROR the corner's
+    #: estimates are flagged invalid (``CornerEstimate.valid``, reason "model inconsistent")
+    monitor: MonitorSettings | None = None
 
 
 class CornerPipeline:
@@ -49,6 +53,7 @@ class CornerPipeline:
         s = self.settings
         self.estimator = CornerEstimator(self.model, s.estimator, backend=self.backend)
         self.glitch = make_glitch_filter(lookahead=s.glitch_lookahead, k=s.glitch_k)
+        self.monitor = CornerMonitor(s.monitor) if s.monitor is not None else None
         self._queue: list[tuple[float, int, float]] = []      # (t, seq, force)
         self._seq = 0
         self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
@@ -128,6 +133,8 @@ class CornerPipeline:
             return
         used = self.estimator.add_load_cell(t, f)
         self.accepted_t["load_cell"] = t
+        if self.monitor is not None:
+            self.monitor.observe(self.estimator, "load_cell", t, used)
         self.counts["load_cell:used" if used else "load_cell:rejected:gate or not ready"] += 1
 
     def _process(self, released, estimates: bool = True) -> list[CornerEstimate]:
@@ -144,10 +151,14 @@ class CornerPipeline:
             used = self.estimator.add_encoder(r.t, r.x, r.v)
             self.accepted_t["encoder"] = r.t
             self.counts["encoder:used" if used else "encoder:rejected:gate or not ready"] += 1
+            if self.monitor is not None:
+                self.monitor.observe(self.estimator, "encoder", r.t, used)
             if not estimates:
                 continue
             est = self.estimator.estimate()
             if est is not None:
+                if self.monitor is not None and not self.monitor.consistent:
+                    est.valid, est.reason = False, self.monitor.message()
                 out.append(est)
         return out
 

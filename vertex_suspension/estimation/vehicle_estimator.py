@@ -25,11 +25,12 @@ from typing import Sequence
 import numpy as np
 
 from ..model.dynamics import CornerModel
-from ..interfaces import CORNER_NAMES, TOPICS
+from ..interfaces import CORNER_NAMES, FORCE_QUANTITIES, TOPICS
 from ..model.params import VertexConfig
 from . import admission as A
 from . import frames as F
-from .margins import MarginSettings, margin_limits
+from .consider import CONSIDER_OUTPUTS, ConsiderSettings, ConsiderTable
+from .margins import MARGINS, MarginSettings, margin_limits
 from .pipeline import CornerPipeline, PipelineSettings
 from .vehicle import VehicleGeometry
 
@@ -60,6 +61,9 @@ class VehicleSettings:
     load_share_update: float = 0.02      #: rebuild a corner model when its share moves this much
     #: stamp admission and plausibility (:mod:`.admission`); its ``time_jump`` is this one's
     admission: A.AdmissionSettings = field(default_factory=A.AdmissionSettings)
+    #: consider term for uncertain parameters (:mod:`.consider`): added to the one-sigma of
+    #: phi, the forces, the wheel load, the offset and the force margins; None: off
+    consider: ConsiderSettings | None = None
 
 
 class VehicleEstimator:
@@ -114,6 +118,8 @@ class VehicleEstimator:
         # be valid (:class:`.admission.Plausibility`)
         layout = [(j, q) for qs in F.TOPIC_QUANTITIES.values() for j in range(nc) for q in qs]
         self._lo, self._hi, self._corner_of = A.bounds_table(self._plaus, cs, layout)
+        self._consider = ({c: ConsiderTable.build(self.pipelines[c].model, self.settings.consider) for c in cs}
+                          if self.settings.consider is not None else None)
 
     def reset(self, reason: str = "requested") -> None:
         self.counts[f"reset:{reason}"] += 1
@@ -325,15 +331,61 @@ class VehicleEstimator:
                 VALID[self._corner_of == j] = False
                 self.counts[f"{self.corner_names[j]}:outputs invalid:implausible"] += 1
             has = [(c, j) for c, j in has if VALID[self._theta_at[j]]]
+        monitored = self.settings.pipeline.monitor is not None
+        if self._consider is not None or monitored:
+            self._honesty(V, SG, VALID)
         vals, sigs, valid = V.tolist(), SG.tolist(), VALID.tolist()
         thetas = {c: vals[self._theta_at[j]] for c, j in has}
         out = []
         for topic, (a, b) in zip(TOPICS, self._spans):
             out.append(Frame(topic, stamp_ns, list(self._names[topic]), vals[a:b], sigs[a:b], valid[a:b]))
+        if monitored:
+            self._consistency_entries(out[3], stamp_ns)
         veh = Frame("vehicle", stamp_ns, [], [], [], [])
         self._vehicle_frame(veh, stamp_ns, thetas)
         out.append(veh)
         return out
+
+    # -- estimator honesty (consider term, model-gap monitor): post-processing of the buffers ------
+    #: the force margins the consider term widens, and the force each is the margin of
+    _MARGIN_OF = {"actuator_margin": "actuator_force", "tension_margin": "see_force"}
+    #: the row entries flagged invalid while a corner's model is inconsistent
+    _DEGRADED = ("phi", "actuator_offset", *FORCE_QUANTITIES, *MARGINS)
+
+    def _honesty(self, V: np.ndarray, SG: np.ndarray, VALID: np.ndarray) -> None:
+        """The consider term added to the one-sigma values (force margins re-checked against
+        their uncertainty limit), and a corner whose monitor reports the model inconsistent
+        degraded: phi, the offset, the forces and the margins flagged invalid."""
+        ms = self.settings.margins
+        at = {q: k for k, q in enumerate(F.ROW)}
+        for j, c in enumerate(self.corner_names):
+            d = self._dest[j]
+            th = d[at["theta"]]
+            if self._consider is not None and np.isfinite(V[th]):
+                cs = self._consider[c].at(float(V[th]))
+                for q in CONSIDER_OUTPUTS:
+                    k = d[at[q]]
+                    SG[k] = np.hypot(SG[k], cs[q])
+                for name, q in self._MARGIN_OF.items():
+                    k = d[at[name]]
+                    SG[k] = np.hypot(SG[k], cs[q])
+                    if SG[k] > ms.max_force_sigma:
+                        VALID[k] = False
+            mon = self.pipelines[c].monitor
+            if mon is not None and not mon.consistent:
+                for q in self._DEGRADED:
+                    VALID[d[at[q]]] = False
+
+    def _consistency_entries(self, frame: Frame, stamp_ns: int) -> None:
+        """``c/model_consistency`` on the regime topic: the monitor's largest standardised
+        statistic (value), valid once its window holds enough samples and the data are fresh."""
+        for c in self.corner_names:
+            mon = self.pipelines[c].monitor
+            enc = mon.streams["encoder"]
+            frame.names.append(f"{c}/model_consistency")
+            frame.values.append(float(mon.value()))
+            frame.sigmas.append(0.0)
+            frame.valid.append(bool(enc._n >= mon.settings.min_samples and not self._stale(c, stamp_ns)))
 
     def _vehicle_frame(self, frame: Frame, stamp_ns: int, thetas: dict[str, float]) -> None:
         att_ok = (self._attitude is not None and self._attitude_stamp is not None
@@ -389,6 +441,14 @@ class VehicleEstimator:
                     counts[f"{ch} stuck for [s]"] = f"{det.stuck_for:.2f}"
                     level = "ERROR" if level == "ERROR" else "WARN"
                     msg = f"{msg}; {ch} stuck (same value for {det.stuck_for:.2f} s)"
+            mon = pipe.monitor
+            if mon is not None:
+                counts.update({f"model {k}": f"{v:.2f}" for k, v in mon.statistic().items()})
+                counts["model consistency"] = mon.status
+                counts["model inconsistency alarms"] = str(mon.alarms)
+                if not stale and mon.level > 0:
+                    level = max(level, mon.status, key=("OK", "WARN", "ERROR").index)
+                    msg = f"{msg}; {mon.message()}" + ("" if mon.consistent else ": phi, forces and margins invalid")
             out[c] = {"level": level, "message": msg, **counts}
         out["vehicle"] = {"level": "OK", "message": "", **{k: str(v) for k, v in self.counts.items()},
                           **self.ledger.flat()}

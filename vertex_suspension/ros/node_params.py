@@ -76,6 +76,11 @@ PARAMETERS: tuple[Param, ...] = (
           "uncertainty", 1.0, 1.0e6),
     Param("max_moment_sigma", float(3300.0 * u.IN_LBF), "N m", "sag margin invalid above this "
           "uncertainty", 1.0, 1.0e6),
+    Param("model_monitor", False, "-", "model-gap monitor: windowed NIS and whiteness tests of the "
+          "innovations; /diagnostics and c/model_consistency; phi, forces and margins invalid while "
+          "inconsistent"),
+    Param("consider_parameters", False, "-", "add the uncertain-parameter (consider) term to the "
+          "one-sigma of phi, the forces, the wheel load and the offset"),
     Param("qos_depth", 10, "-", "history depth of the subscriptions (sensor-data QoS: best effort, volatile) "
           "and of the reliable output publishers", 1, 1000, runtime=False),
 )
@@ -107,6 +112,8 @@ def check(values: Mapping[str, Any]) -> str:
                 return f"{name}: unknown corner(s) {', '.join(map(str, bad))}; known: {', '.join(CORNER_NAMES)}"
             if len(set(v)) != len(v):
                 return f"{name}: a corner is listed twice"
+        elif p.kind == "bool" and not isinstance(v, bool):
+            return f"{name}: expected true or false, got {v!r}"
         elif p.kind == "string" and not isinstance(v, str):
             return f"{name}: expected a string"
     if "watchdog_period" in values and "stale_timeout" in values \
@@ -160,7 +167,10 @@ def build(values: Mapping[str, Any]):
     est = replace(EstimatorSettings(), encoder_extra_sigma=float(v["encoder_extra_sigma"]),
                   load_cell_sigma=float(v["load_cell_sigma"]), actuator_lag=float(v["actuator_lag"]),
                   tau_sigma=float(v["tau_sigma"]), tau_corr=float(v["tau_corr"]))
-    pipe = replace(PipelineSettings(), estimator=est, glitch_k=float(v["glitch_k"]))
+    from ..estimation.consider import ConsiderSettings
+    from ..estimation.monitor import MonitorSettings
+    pipe = replace(PipelineSettings(), estimator=est, glitch_k=float(v["glitch_k"]),
+                   monitor=MonitorSettings() if v["model_monitor"] else None)
     margins = replace(MarginSettings(), strap_tension_rating=float(v["strap_tension_rating"]),
                       max_theta_sigma=float(v["max_theta_sigma"]), max_force_sigma=float(v["max_force_sigma"]),
                       max_moment_sigma=float(v["max_moment_sigma"]))
@@ -169,7 +179,8 @@ def build(values: Mapping[str, Any]):
                   stroke_margin=float(v["stroke_margin"]))
     settings = replace(VehicleSettings(), admission=adm, pipeline=pipe, margins=margins, stale_timeout=float(v["stale_timeout"]),
                        time_jump=float(v["time_jump"]), imu_sigma=float(v["imu_sigma"]),
-                       imu_timeout=float(v["imu_timeout"]), load_share_update=float(v["load_share_update"]))
+                       imu_timeout=float(v["imu_timeout"]), load_share_update=float(v["load_share_update"]),
+                       consider=ConsiderSettings() if v["consider_parameters"] else None)
     return cfg, settings, list(v["corners"])
 
 

@@ -1,0 +1,122 @@
+"""The estimator's robustness matrix (SYNTHETIC), before and after, and the monitor's figures.
+
+Every truth of :data:`vertex_suspension.sim.robustness.TRUTHS` (clean, the nine injected
+effects at their default range, the parameter perturbations, the actuator lag) x impulse and
+sweep x the four corners; each recording is filtered by the nominal estimator ("before") and
+with the consider term and the model-gap monitor ("after"). Prints one JSON object:
+``coverage_min``, ``sigma_ratio_median`` (after; ``*_before`` likewise), the monitor's
+``monitor_detection_rate`` (injected effects: a first ERROR within 10 s of the excitation; the
+excitation is the impulse at 2 s or the start of the sweep) and ``monitor_false_alarms_per_hour``
+(clean runs of ``--clean-minutes`` of sweeps and impulses). ``--markdown FILE`` writes both
+matrices. Long: run it once, in the background (``--quick`` runs a subset).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vertex_suspension.model.params import CORNER_NAMES
+from vertex_suspension.sim import injected
+from vertex_suspension.sim import robustness as R
+
+BEFORE = R.Honesty()
+AFTER = R.Honesty(consider=True, monitor=True)
+EXCITATION_S = {"impulse": 2.0, "sweep": 0.0}
+
+
+def detection(results) -> tuple[float, int, int]:
+    hit = n = 0
+    for r in results:
+        if r.case.truth not in injected.INJECTABLE:
+            continue
+        n += 1
+        t0 = EXCITATION_S[r.case.scenario]
+        if math.isfinite(r.first_alarm) and r.first_alarm - t0 <= 10.0:
+            hit += 1
+    return (hit / n if n else math.nan), hit, n
+
+
+def false_alarms(minutes: float, workers: int) -> tuple[float, float, int]:
+    """Clean runs (impulse and sweep, every corner, new seeds) until ``minutes`` of data."""
+    per = {"impulse": 8.0, "sweep": 30.0}
+    cases, total, seed = [], 0.0, 1
+    while total < minutes * 60.0:
+        for c in CORNER_NAMES:
+            for s in R.SCENARIOS:
+                cases.append(R.Case("clean", s, c, seed))
+                total += per[s]
+        seed += 1
+    res = R.run_matrix(cases, R.Honesty(monitor=True), workers)
+    alarms = sum(r.alarms for r in res)
+    return alarms / (total / 3600.0), total / 3600.0, alarms
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="a subset: FL and FR, a few truths")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--clean-minutes", type=float, default=60.0)
+    ap.add_argument("--markdown", type=str, default="")
+    ap.add_argument("--json-out", type=str, default="")
+    a = ap.parse_args()
+    t0 = time.perf_counter()
+    if a.quick:
+        cases = R.cases(("clean", "compliance", "geometry", "bushing_rate-30%"), corners=("fl", "fr"))
+    else:
+        cases = R.cases()
+    both = R.run_matrix(cases, (BEFORE, AFTER), a.workers)
+    before = [b for b, _ in both]
+    after = [x for _, x in both]
+    sb, sa = R.summary(before), R.summary(after)
+    rate, hit, n = detection(after)
+    fa, hours, alarms = false_alarms(1.0 if a.quick else a.clean_minutes, a.workers)
+    out = {"cases": len(cases), "coverage_min": sa["coverage_min"], "coverage_max": sa["coverage_max"],
+           "coverage_in_band": sa["in_band"], "sigma_ratio_median": sa["sigma_ratio_median"],
+           "valid_mean": sa["valid_mean"],
+           "coverage_min_before": sb["coverage_min"], "coverage_max_before": sb["coverage_max"],
+           "coverage_in_band_before": sb["in_band"], "sigma_ratio_median_before": sb["sigma_ratio_median"],
+           "monitor_detection_rate": rate, "monitor_detected": hit, "monitor_effect_runs": n,
+           "monitor_false_alarms_per_hour": fa, "monitor_clean_hours": hours, "monitor_clean_alarms": alarms,
+           "matrix_s": time.perf_counter() - t0, "synthetic": True}
+    print(json.dumps(out))
+    if a.markdown:
+        Path(a.markdown).write_text("## before (nominal filter)\n\n" + R.markdown(before)
+                                    + "\n\n## after (consider term + monitor)\n\n" + R.markdown(after) + "\n")
+    if a.json_out:
+        Path(a.json_out).write_text(json.dumps({"summary": out, "before": [r.as_dict() for r in before],
+                                                "after": [r.as_dict() for r in after]}, indent=1))
+    return 0
+
+
+
+_CACHE: dict = {}
+
+
+def _full() -> dict:
+    """The full matrix, once per process (about half an hour on two cores)."""
+    if not _CACHE:
+        import contextlib
+        import io
+        buf = io.StringIO()
+        argv, sys.argv = sys.argv, [sys.argv[0]]
+        try:
+            with contextlib.redirect_stdout(buf):
+                main()
+        finally:
+            sys.argv = argv
+        _CACHE.update(json.loads(buf.getvalue().strip().splitlines()[-1]))
+    return _CACHE
+
+
+BENCHMARKS = {k: (lambda k=k: float(_full()[k])) for k in
+              ("coverage_min", "sigma_ratio_median", "monitor_detection_rate", "monitor_false_alarms_per_hour")}
+
+
+if __name__ == "__main__":
+    sys.exit(main())

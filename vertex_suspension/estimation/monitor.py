@@ -1,0 +1,207 @@
+"""Live model-gap monitor: windowed tests of one corner's innovations (NIS and whiteness).
+
+Under the filter's model, the normalised encoder innovations e_k = y_k / sqrt(S_k) are white
+with unit variance. An unmodelled effect shows as innovations that are too large (NIS test)
+or correlated from step to step (whiteness test). Per corner, over a sliding window of the
+last ``window`` accepted (or gated) encoder updates:
+
+* NIS statistic: the mean of the per-sample NIS clipped at ``clip`` (robust to a single
+  outlier the glitch filter let through), standardised by the mean and variance that clipped
+  chi-square(1) samples have under the model: z_nis = (mean - mu_c) / (sd_c / sqrt(N)).
+* whiteness statistic: the unnormalised lag-1..L autocovariances c_l = mean(e_k e_{k-l})
+  (clipped like the NIS), which under the model have mean 0 and variance 1/N: z_white =
+  sqrt(N) * sum_l c_l / sqrt(L). A one-sided test: an unmodelled effect that the state
+  absorbs late leaves innovations of one sign for several steps. Unnormalised on purpose: at
+  rest the quantised encoder gives tiny, correlated innovations, which must not alarm.
+
+Each corner has one window per measurement stream (the encoder's angle and, where fitted,
+the load cell), :class:`CornerMonitor`; its level is the worse of the two. Encoder
+samples inside a detected obstacle impulse (the filter's own manoeuvre window, where its
+torque model is opened up by design) are not counted; the load cell's are, since an impulse
+does not change the load cell's measurement model.
+
+What it can see (measured, docs/estimator_robustness.md): where a load cell is fitted, its
+innovations reveal member and geometry errors; the encoder's innovations alone reveal almost
+nothing, because the wheel-torque and offset states absorb a model error within a few samples. The level is OK below ``warn_z``, WARN above it, and ERROR above
+``error_z`` for ``error_after`` consecutive evaluations; it returns from ERROR to OK only
+after ``clear_after`` evaluations below ``warn_z`` (hysteresis). Thresholds are set for at
+most one false ERROR per hour of clean SYNTHETIC data (measured in the benchmark).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+LEVELS = ("OK", "WARN", "ERROR")
+OK, WARN, ERROR = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class MonitorSettings:
+    window: int = 200            #: updates in the window (2 s at 100 Hz)
+    min_samples: int = 100       #: evaluate once the window holds this many
+    skip_manoeuvre: tuple[str, ...] = ("encoder",)   #: streams not counted in the manoeuvre window
+    lags: int = 3                #: whiteness: lags 1..lags
+    clip: float = 9.0            #: per-sample NIS (and |e|^2) clip
+    every: int = 10              #: evaluate every this many updates
+    warn_z: float = 4.0
+    error_z: float = 6.0
+    error_after: int = 3         #: consecutive evaluations above error_z before ERROR
+    clear_after: int = 30        #: consecutive evaluations below warn_z before back to OK
+
+
+def _clipped_chi2_moments(c: float) -> tuple[float, float]:
+    """Mean and sd of min(X, c), X ~ chi-square(1)."""
+    # E[min(X,c)] = E[X; X<c] + c P(X>=c); E[X; X<c] = P(chi2_3 < c) (since x f1(x) = f3(x))
+    p1, p3, p5 = chi2.cdf(c, 1), chi2.cdf(c, 3), chi2.cdf(c, 5)
+    m1 = p3 + c * (1.0 - p1)
+    m2 = 3.0 * p5 + c * c * (1.0 - p1)      # E[X^2; X<c] = 3 P(chi2_5 < c)
+    return float(m1), float(math.sqrt(max(m2 - m1 * m1, 1e-12)))
+
+
+class InnovationMonitor:
+    """One corner's monitor. Feed :meth:`push` with each encoder update's normalised
+    innovation (nan where none), read :attr:`level`, :attr:`z_nis`, :attr:`z_white`."""
+
+    def __init__(self, settings: MonitorSettings | None = None):
+        self.settings = settings or MonitorSettings()
+        s = self.settings
+        self._mu, self._sd = _clipped_chi2_moments(s.clip)
+        self._e = np.zeros(s.window)
+        self.reset()
+
+    def reset(self) -> None:
+        self._e[:] = 0.0
+        self._n = 0              # samples held (<= window)
+        self._i = 0              # next write position
+        self._since = 0
+        self._above = 0
+        self._below = 0
+        self.level = OK
+        self.z_nis = 0.0
+        self.z_white = 0.0
+        self.alarms = 0          #: transitions into ERROR
+        self.first_alarm = math.nan
+        self.t = math.nan
+
+    @property
+    def status(self) -> str:
+        return LEVELS[self.level]
+
+    @property
+    def consistent(self) -> bool:
+        return self.level != ERROR
+
+    def push(self, e: float, skip: bool = False, t: float = math.nan) -> None:
+        """One update: ``e`` = innovation / sqrt(S) (a gated sample: +sqrt(NIS), it is
+        clipped); ``skip``: inside the filter's manoeuvre window (not counted)."""
+        self.t = t
+        if skip or not math.isfinite(e):
+            return
+        s = self.settings
+        lim = math.sqrt(s.clip)
+        self._e[self._i] = min(max(e, -lim), lim)
+        self._i = (self._i + 1) % s.window
+        self._n = min(self._n + 1, s.window)
+        self._since += 1
+        if self._since >= s.every and self._n >= s.min_samples:
+            self._since = 0
+            self._evaluate()
+
+    def _evaluate(self) -> None:
+        s = self.settings
+        e = np.roll(self._e, -self._i)[s.window - self._n:]    # oldest first
+        n = e.size
+        nis = e * e
+        self.z_nis = float((nis.mean() - self._mu) / (self._sd / math.sqrt(n)))
+        c = sum(float(np.dot(e[l:], e[:-l])) / (n - l) for l in range(1, s.lags + 1))
+        self.z_white = float(math.sqrt(n) * c / math.sqrt(s.lags))
+        z = max(self.z_nis, self.z_white)
+        if z > s.error_z:
+            self._above += 1
+        else:
+            self._above = 0
+        if z > s.warn_z:
+            self._below = 0
+        else:
+            self._below += 1
+        if self.level == ERROR:
+            if self._below >= s.clear_after:
+                self.level = OK
+        elif self._above >= s.error_after:
+            self.level = ERROR
+            self.alarms += 1
+            if math.isnan(self.first_alarm):
+                self.first_alarm = self.t
+        else:
+            self.level = WARN if z > s.warn_z else OK
+
+
+class CornerMonitor:
+    """The monitors of one corner: the encoder's and the load cell's innovations."""
+
+    STREAMS = ("encoder", "load_cell")
+
+    def __init__(self, settings: MonitorSettings | None = None):
+        self.settings = settings or MonitorSettings()
+        self.streams = {s: InnovationMonitor(self.settings) for s in self.STREAMS}
+
+    def reset(self) -> None:
+        for m in self.streams.values():
+            m.reset()
+
+    def observe(self, estimator, stream: str, t: float, accepted: bool) -> None:
+        """After an update of ``stream`` by a :class:`~.corner.CornerEstimator`: its NIS, the
+        innovation's sign where it was accepted, and whether it fell in the manoeuvre window."""
+        nis = estimator.last_nis.get(stream, math.nan)
+        if not math.isfinite(nis):
+            return
+        sign = 1.0
+        if accepted:
+            y = estimator.ufilter.y
+            sign = -1.0 if float(np.ravel(y)[0]) < 0.0 else 1.0
+        skip = stream in self.settings.skip_manoeuvre and (
+            getattr(estimator, "_boost_left", 0) > 0 or t < getattr(estimator, "_freeze_until", -math.inf))
+        self.streams[stream].push(sign * math.sqrt(max(nis, 0.0)), skip, t)
+
+    @property
+    def level(self) -> int:
+        return max(m.level for m in self.streams.values())
+
+    @property
+    def status(self) -> str:
+        return LEVELS[self.level]
+
+    @property
+    def consistent(self) -> bool:
+        return self.level != ERROR
+
+    @property
+    def alarms(self) -> int:
+        return sum(m.alarms for m in self.streams.values())
+
+    @property
+    def first_alarm(self) -> float:
+        t = [m.first_alarm for m in self.streams.values() if not math.isnan(m.first_alarm)]
+        return min(t) if t else math.nan
+
+    def statistic(self) -> dict[str, float]:
+        """The current test statistics, for /diagnostics."""
+        out = {}
+        for name, m in self.streams.items():
+            out[f"{name} z_nis"] = m.z_nis
+            out[f"{name} z_white"] = m.z_white
+        return out
+
+    def value(self) -> float:
+        """``c/model_consistency``: the largest standardised statistic (0 while too few samples)."""
+        return max(max(m.z_nis, m.z_white) for m in self.streams.values())
+
+    def message(self) -> str:
+        worst = max(self.streams.items(), key=lambda kv: max(kv[1].z_nis, kv[1].z_white))
+        name, m = worst
+        return (f"model {'inconsistent' if self.level == ERROR else 'consistent'}: {name} "
+                f"z_nis {m.z_nis:.1f}, z_white {m.z_white:.1f}")

@@ -1,0 +1,246 @@
+"""The estimator's robustness matrix on SYNTHETIC data: is it honest when the model is wrong?
+
+Each case simulates one corner of a "real" rover that is *not* the filter's model - an
+injected effect at its default range (:mod:`.injected`) or one parameter perturbed (masses
++-5 %, GO rates +-10 %, bushing/strap rate +-30 %, mount coordinates by 0.1 in, actuator lag
++-50 %, load share +-0.02) - records it through the synthetic sensors, and runs the *nominal*
+estimator on it. Per output (phi, SEE force, actuator force, wheel load, and the drive's
+offset) and over the samples the estimator flags valid: the RMSE, the share of samples within
++-2 sigma (coverage), the median of sigma / |error|, and the share of samples flagged valid.
+The "clean" truth (the filter's own model) is in the matrix as the reference case; it
+proves only self-consistency.
+
+Scenarios: ``impulse`` (an obstacle impulse at 15 deg, 8 s) and ``sweep`` (one 30 s height
+cycle over the travel). Options of the estimator under test (:class:`Honesty`): the consider
+term (:mod:`..estimation.consider`) and the model-gap monitor (:mod:`..estimation.monitor`),
+both off for the "before" matrix.
+"""
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..estimation.consider import ConsiderSettings, ConsiderTable, combine
+from ..estimation.monitor import MonitorSettings
+from ..estimation.pipeline import PipelineSettings, run_recording
+from ..model import units as u
+from ..model.dynamics import CornerModel
+from ..model.params import CORNER_NAMES, VertexConfig, load_config
+from . import injected
+from .synthetic import SensorModel, impulse_scenario, record, sweep_scenario
+
+QUANTITIES = ("phi", "see_force", "actuator_force", "wheel_load", "actuator_offset")
+#: the matrix's headline outputs (the targets apply to these)
+HEADLINE = ("phi", "see_force", "actuator_force", "wheel_load")
+SCENARIOS = ("impulse", "sweep")
+
+_MOUNT = 0.1 * u.IN
+
+
+def _scale(key: str, f: float):
+    def g(p):
+        grp, leaf = key.split(".", 1)
+        return p.with_values(**{key: getattr(getattr(p, grp), leaf) * f})
+    return g
+
+
+def _shift(key: str, dx: float, dy: float):
+    def g(p):
+        grp, leaf = key.split(".", 1)
+        x, y = getattr(getattr(p, grp), leaf)
+        return p.with_values(**{key: (x + dx, y + dy)})
+    return g
+
+
+def _both(*fs):
+    def g(p):
+        for f in fs:
+            p = f(p)
+        return p
+    return g
+
+
+#: parameter perturbations of the truth: name -> CornerParams -> CornerParams
+PERTURBATIONS = {
+    "sprung_mass+5%": _scale("rover.sprung_mass", 1.05), "sprung_mass-5%": _scale("rover.sprung_mass", 0.95),
+    "swingarm_mass+5%": _scale("rover.swingarm_mass", 1.05), "swingarm_mass-5%": _scale("rover.swingarm_mass", 0.95),
+    "go_rates+10%": _both(_scale("go.k_upper", 1.1), _scale("go.k_lower", 1.1)),
+    "go_rates-10%": _both(_scale("go.k_upper", 0.9), _scale("go.k_lower", 0.9)),
+    "bushing_rate+30%": _both(_scale("sea.bushing_rate", 1.3), _scale("sea.load_cell_rate", 1.3)),
+    "bushing_rate-30%": _both(_scale("sea.bushing_rate", 0.7), _scale("sea.load_cell_rate", 0.7)),
+    "lever_mount_x+0.1in": _shift("sea.pivot_mount", _MOUNT, 0.0),
+    "lever_mount_y+0.1in": _shift("sea.pivot_mount", 0.0, _MOUNT),
+    "see_mount_x+0.1in": _shift("sea.lower_spring_mount_xy", _MOUNT, 0.0),
+    "see_mount_y-0.1in": _shift("sea.lower_spring_mount_xy", 0.0, -_MOUNT),
+    "load_share+0.02": lambda p: p.replace(load_share=p.load_share + 0.02),
+    "load_share-0.02": lambda p: p.replace(load_share=p.load_share - 0.02),
+}
+#: actuator lag of the truth's drive (the filter compensates the nominal 50 ms)
+LAGS = {"actuator_lag+50%": 0.075, "actuator_lag-50%": 0.025}
+TRUTHS = ("clean", *injected.INJECTABLE, *PERTURBATIONS, *LAGS)
+
+
+@dataclass(frozen=True)
+class Honesty:
+    """What the estimator under test adds to the nominal filter."""
+
+    consider: bool = False
+    monitor: bool = False
+    consider_settings: ConsiderSettings = field(default_factory=ConsiderSettings)
+    monitor_settings: MonitorSettings = field(default_factory=MonitorSettings)
+
+    @property
+    def label(self) -> str:
+        return "+".join(n for n, on in (("consider", self.consider), ("monitor", self.monitor)) if on) or "nominal"
+
+
+@dataclass(frozen=True)
+class Case:
+    truth: str
+    scenario: str
+    corner: str
+    seed: int = 0
+
+
+@dataclass
+class CaseResult:
+    case: Case
+    metrics: dict[str, dict[str, float]]   #: quantity -> rmse, coverage, sigma_ratio, valid
+    alarms: int = 0                        #: monitor ERRORs raised
+    first_alarm: float = float("nan")      #: s, time of the first ERROR
+
+    def as_dict(self) -> dict:
+        c = self.case
+        return {"truth": c.truth, "scenario": c.scenario, "corner": c.corner, "seed": c.seed,
+                "alarms": self.alarms, "first_alarm_s": self.first_alarm, "metrics": self.metrics}
+
+
+def truth_model(cfg: VertexConfig, truth: str, corner: str) -> tuple[CornerModel, SensorModel]:
+    p = cfg.corner(corner)
+    sensors = SensorModel()
+    if truth == "clean":
+        return CornerModel(p), sensors
+    if truth in injected.INJECTABLE:
+        return CornerModel(p, extra=[injected.make(truth, None, p)]), sensors
+    if truth in PERTURBATIONS:
+        return CornerModel(PERTURBATIONS[truth](p)), sensors
+    if truth in LAGS:
+        return CornerModel(p), SensorModel(actuator_lag=LAGS[truth])
+    raise ValueError(f"unknown truth {truth!r}; known: {', '.join(TRUTHS)}")
+
+
+def scenario(model: CornerModel, name: str):
+    if name == "impulse":
+        return impulse_scenario(model, theta_deg=15.0, magnitude=3000.0, duration=0.1, t0=2.0, t_end=8.0)
+    if name == "sweep":
+        return sweep_scenario(model, cycles=1.0, period=30.0)
+    raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
+
+
+def evaluate(est, truth: dict[str, np.ndarray], valid: np.ndarray, consider: ConsiderTable | None = None
+             ) -> dict[str, dict[str, float]]:
+    """Per quantity: RMSE, coverage (|error| <= 2 sigma), median sigma/|error| over the valid
+    samples, and the share valid."""
+    te = np.array([e.t for e in est])
+    out = {}
+    for q in QUANTITIES:
+        v = np.array([e.values[q] for e in est])
+        if consider is not None:
+            s = np.array([combine(e.sigmas, consider.at(e.values["theta"]))[q] for e in est])
+        else:
+            s = np.array([e.sigmas[q] for e in est])
+        err = v - np.interp(te, truth["t"], truth[q])
+        ok = valid & np.isfinite(err) & np.isfinite(s)
+        if not ok.any():
+            out[q] = {"rmse": math.nan, "coverage": math.nan, "sigma_ratio": math.nan, "valid": 0.0}
+            continue
+        e, sg = err[ok], s[ok]
+        out[q] = {"rmse": float(np.sqrt(np.mean(e**2))), "coverage": float(np.mean(np.abs(e) <= 2.0 * sg)),
+                  "sigma_ratio": float(np.median(sg / np.maximum(np.abs(e), 1e-300))),
+                  "valid": float(np.mean(ok))}
+    return out
+
+
+def run_case(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg: VertexConfig | None = None
+             ) -> CaseResult | list[CaseResult]:
+    """One case; with a tuple of :class:`Honesty` variants, one result per variant from the
+    same recording (the simulation is the expensive part)."""
+    variants = honesty if isinstance(honesty, tuple) else (honesty,)
+    cfg = cfg or load_config()
+    truth, sensors = truth_model(cfg, case.truth, case.corner)
+    rec = record(truth, scenario(truth, case.scenario), sensors, seed=1000 * case.seed + 17)
+    nominal = CornerModel(cfg.corner(case.corner))
+    out, runs = [], {}
+    for h in variants:
+        key = h.monitor_settings if h.monitor else None
+        if key not in runs:
+            runs[key] = run_recording(nominal, rec, PipelineSettings(monitor=key))
+        est, pipe = runs[key]
+        valid = np.array([e.valid for e in est], bool)
+        table = ConsiderTable.build(nominal, h.consider_settings) if h.consider else None
+        mon = pipe.monitor if h.monitor else None
+        out.append(CaseResult(case, evaluate(est, rec.truth, valid, table),
+                              mon.alarms if mon is not None else 0,
+                              mon.first_alarm if mon is not None else math.nan))
+    return out if isinstance(honesty, tuple) else out[0]
+
+
+def cases(truths=TRUTHS, scenarios=SCENARIOS, corners=CORNER_NAMES, seed: int = 0) -> list[Case]:
+    return [Case(t, s, c, seed) for t in truths for s in scenarios for c in corners]
+
+
+def _job(args):
+    case, honesty = args
+    return run_case(case, honesty)
+
+
+def run_matrix(case_list: list[Case], honesty: Honesty | tuple[Honesty, ...] = Honesty(), workers: int = 2
+               ) -> list:
+    """Every case (in a process pool); per case a result, or a list per variant."""
+    jobs = [(c, honesty) for c in case_list]
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as ex:
+            return list(ex.map(_job, jobs))
+    return [_job(j) for j in jobs]
+
+
+def summary(results: list[CaseResult], quantities=HEADLINE) -> dict[str, float]:
+    """``coverage_min``: the worst coverage over cases and quantities that have valid samples;
+    ``coverage_max``; ``sigma_ratio_median``: the median over cases and quantities; the share
+    of (case, quantity) pairs in the 85-99 % coverage band; the mean share valid."""
+    cov, ratio, valid = [], [], []
+    for r in results:
+        for q in quantities:
+            m = r.metrics[q]
+            valid.append(m["valid"])
+            if m["valid"] > 0 and np.isfinite(m["coverage"]):
+                cov.append(m["coverage"])
+                ratio.append(m["sigma_ratio"])
+    cov_a = np.array(cov)
+    return {"cases": len(results), "coverage_min": float(cov_a.min()) if cov else math.nan,
+            "coverage_max": float(cov_a.max()) if cov else math.nan,
+            "in_band": float(np.mean((cov_a >= 0.85) & (cov_a <= 0.99))) if cov else math.nan,
+            "sigma_ratio_median": float(np.median(ratio)) if ratio else math.nan,
+            "valid_mean": float(np.mean(valid)) if valid else math.nan}
+
+
+def markdown(results: list[CaseResult], quantities=QUANTITIES) -> str:
+    """The matrix as a markdown table: per case, per quantity ``coverage % / sigma ratio``
+    (RMSE in SI) and the share valid where below 100 %."""
+    head = "| truth | scenario | corner | " + " | ".join(quantities) + " | alarms |"
+    lines = [head, "|" + "---|" * (len(quantities) + 4)]
+    for r in results:
+        cells = []
+        for q in quantities:
+            m = r.metrics[q]
+            if m["valid"] == 0:
+                cells.append("invalid")
+                continue
+            v = "" if m["valid"] >= 0.995 else f", {100 * m['valid']:.0f} % valid"
+            cells.append(f"{100 * m['coverage']:.0f} % / {m['sigma_ratio']:.1f} ({m['rmse']:.3g}{v})")
+        c = r.case
+        lines.append(f"| {c.truth} | {c.scenario} | {c.corner} | " + " | ".join(cells) + f" | {r.alarms} |")
+    return "\n".join(lines)
