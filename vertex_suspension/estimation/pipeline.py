@@ -36,6 +36,15 @@ class PipelineSettings:
     #: the model-gap monitor (:mod:`.monitor`); None: off. While it reports ERROR the corner's
     #: estimates are flagged invalid (``CornerEstimate.valid``, reason "model inconsistent")
     monitor: MonitorSettings | None = None
+    #: start-up rest prior: for this long after the filter (re)starts, while the corner is
+    #: quiet (|theta_dot| below ``rest_rate``), the wheel torque is also told to be
+    #: 0 +- ``rest_tau_sigma`` (a pseudo-measurement), as a careful engineer assumes at rest;
+    #: it lets the drive's offset be learned in a second instead of 3-8 s. An assumption: where
+    #: a torque acts at rest (a slope, the Monte-Carlo truth's terrain) it makes the offset
+    #: valid and wrong (measured: NEES 0 % in band), so it is off by default. 0: off
+    rest_prior_s: float = 0.0
+    rest_tau_sigma: float = 100.0        #: N m
+    rest_rate: float = 0.02              #: rad/s
 
 
 class CornerPipeline:
@@ -137,6 +146,17 @@ class CornerPipeline:
             self.monitor.observe(self.estimator, "load_cell", t, used)
         self.counts["load_cell:used" if used else "load_cell:rejected:gate or not ready"] += 1
 
+    def _rest_prior(self, t: float) -> None:
+        """The start-up rest pseudo-measurement tau = 0 (see :class:`PipelineSettings`)."""
+        s, est = self.settings, self.estimator
+        f = est.ufilter
+        if getattr(est, "_started", None) is None or f.counts.get("reinit:gap", 0) != getattr(est, "_gaps", 0):
+            est._started, est._gaps = t, f.counts.get("reinit:gap", 0)
+        if t - est._started > s.rest_prior_s or abs(float(f.x[1])) > s.rest_rate:
+            return
+        res = f.update_with(np.zeros(1), np.array([[s.rest_tau_sigma**2]]), lambda X: X[:, 2:3], gate=False)
+        self.counts["encoder:rest prior applied" if res.accepted else "encoder:rest prior rejected"] += 1
+
     def _process(self, released, estimates: bool = True) -> list[CornerEstimate]:
         out = []
         for r in released:
@@ -153,6 +173,8 @@ class CornerPipeline:
             self.counts["encoder:used" if used else "encoder:rejected:gate or not ready"] += 1
             if self.monitor is not None:
                 self.monitor.observe(self.estimator, "encoder", r.t, used)
+            if self.settings.rest_prior_s > 0.0 and used:
+                self._rest_prior(r.t)
             if not estimates:
                 continue
             est = self.estimator.estimate()

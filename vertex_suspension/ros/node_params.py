@@ -76,6 +76,9 @@ PARAMETERS: tuple[Param, ...] = (
           "uncertainty", 1.0, 1.0e6),
     Param("max_moment_sigma", float(3300.0 * u.IN_LBF), "N m", "sag margin invalid above this "
           "uncertainty", 1.0, 1.0e6),
+    Param("rest_prior_s", 0.0, "s", "after a (re)start, while a corner is still, the wheel torque is "
+          "assumed 0 +- 100 N m for this long, so that the drive's offset is learned at once (0: off)",
+          0.0, 60.0),
     Param("model_monitor", False, "-", "model-gap monitor: windowed NIS and whiteness tests of the "
           "innovations; /diagnostics and c/model_consistency; phi, forces and margins invalid while "
           "inconsistent"),
@@ -170,7 +173,8 @@ def build(values: Mapping[str, Any]):
     from ..estimation.consider import ConsiderSettings
     from ..estimation.monitor import MonitorSettings
     pipe = replace(PipelineSettings(), estimator=est, glitch_k=float(v["glitch_k"]),
-                   monitor=MonitorSettings() if v["model_monitor"] else None)
+                   monitor=MonitorSettings() if v["model_monitor"] else None,
+                   rest_prior_s=float(v["rest_prior_s"]))
     margins = replace(MarginSettings(), strap_tension_rating=float(v["strap_tension_rating"]),
                       max_theta_sigma=float(v["max_theta_sigma"]), max_force_sigma=float(v["max_force_sigma"]),
                       max_moment_sigma=float(v["max_moment_sigma"]))
