@@ -2,7 +2,8 @@
 
 Every truth of :data:`vertex_suspension.sim.robustness.TRUTHS` (clean, the nine injected
 effects at their default range, the parameter perturbations, the actuator lag) x impulse and
-sweep x the four corners; each recording is filtered by the nominal estimator ("before") and
+sweep x the corners (default FR and FL: in the bundled configuration RL and RR have FL's
+parameters exactly, so their cases would repeat FL's); each recording is filtered by the nominal estimator ("before") and
 with the consider term and the model-gap monitor ("after"). Prints one JSON object:
 ``coverage_min``, ``sigma_ratio_median`` (after; ``*_before`` likewise), the monitor's
 ``monitor_detection_rate`` (injected effects: a first ERROR within 10 s of the excitation; the
@@ -42,12 +43,12 @@ def detection(results) -> tuple[float, int, int]:
     return (hit / n if n else math.nan), hit, n
 
 
-def false_alarms(minutes: float, workers: int) -> tuple[float, float, int]:
-    """Clean runs (impulse and sweep, every corner, new seeds) until ``minutes`` of data."""
+def false_alarms(minutes: float, workers: int, corners=CORNER_NAMES) -> tuple[float, float, int]:
+    """Clean runs (impulse and sweep, each corner, new seeds) until ``minutes`` of data."""
     per = {"impulse": 8.0, "sweep": 30.0}
     cases, total, seed = [], 0.0, 1
     while total < minutes * 60.0:
-        for c in CORNER_NAMES:
+        for c in corners:
             for s in R.SCENARIOS:
                 cases.append(R.Case("clean", s, c, seed))
                 total += per[s]
@@ -62,6 +63,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="a subset: FL and FR, a few truths")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--clean-minutes", type=float, default=60.0)
+    ap.add_argument("--corners", type=str, default="fr,fl",
+                    help="corners (the bundled rl and rr are FL's parameters exactly: duplicates)")
     ap.add_argument("--markdown", type=str, default="")
     ap.add_argument("--json-out", type=str, default="")
     a = ap.parse_args()
@@ -69,13 +72,14 @@ def main() -> int:
     if a.quick:
         cases = R.cases(("clean", "compliance", "geometry", "bushing_rate-30%"), corners=("fl", "fr"))
     else:
-        cases = R.cases()
+        cases = R.cases(corners=tuple(a.corners.split(",")))
     both = R.run_matrix(cases, (BEFORE, AFTER), a.workers)
     before = [b for b, _ in both]
     after = [x for _, x in both]
     sb, sa = R.summary(before), R.summary(after)
     rate, hit, n = detection(after)
-    fa, hours, alarms = false_alarms(1.0 if a.quick else a.clean_minutes, a.workers)
+    fa, hours, alarms = false_alarms(1.0 if a.quick else a.clean_minutes, a.workers,
+                                     ("fl", "fr") if a.quick else tuple(a.corners.split(",")))
     out = {"cases": len(cases), "coverage_min": sa["coverage_min"], "coverage_max": sa["coverage_max"],
            "coverage_in_band": sa["in_band"], "sigma_ratio_median": sa["sigma_ratio_median"],
            "valid_mean": sa["valid_mean"],

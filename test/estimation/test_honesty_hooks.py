@@ -104,3 +104,20 @@ def test_node_parameters_switch_them_on(config):
     _, settings, _ = node_params.build(v)
     assert settings.pipeline.monitor is not None and settings.consider is not None
     assert "model_monitor" in node_params.check({"model_monitor": "yes"})
+
+
+def test_consider_table_is_the_quasi_static_sensitivity(config):
+    """One parameter by its one-sigma: the table is |q_qs(p + sigma) - q_qs(p)| at the angle."""
+    from vertex_suspension.model.statics import quasi_static
+    p = config.corner("fl")
+    table = ConsiderTable.build(CornerModel(p), ConsiderSettings(parameters=("sea.bushing_rate",)))
+    th = np.radians(20.0)
+    soft = p.with_values(**{"sea.bushing_rate": 1.3 * p.sea.bushing_rate})
+    a, b = quasi_static(CornerModel(p), np.array([th])), quasi_static(CornerModel(soft), np.array([th]))
+    c = table.at(th)
+    assert c["phi"] == pytest.approx(abs(b.phi[0] - a.phi[0]), rel=0.02)
+    assert c["actuator_offset"] == pytest.approx(abs(b.d[0] - a.d[0]), rel=0.02)
+    fr = ConsiderTable.build(CornerModel(config.corner("fr")))
+    assert fr.at(th)["see_force"] == 0.0             # the load cell measures it
+    with pytest.raises(ValueError, match="unknown parameter"):
+        ConsiderTable.build(CornerModel(p), ConsiderSettings(parameters=("sea.flux_capacitor",)))

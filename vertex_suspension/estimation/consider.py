@@ -22,6 +22,8 @@ in this term; the model-gap monitor (:mod:`.monitor`) covers what it cannot.
 """
 from __future__ import annotations
 
+import bisect
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -129,8 +131,23 @@ class ConsiderTable:
         return cls(theta, sig, contrib)
 
     def at(self, theta: float) -> dict[str, float]:
-        th = float(np.clip(theta, self.theta[0], self.theta[-1])) if np.isfinite(theta) else self.theta[0]
-        return {q: float(np.interp(th, self.theta, self.sigma[:, k])) for k, q in enumerate(CONSIDER_OUTPUTS)}
+        """sigma_c of each output at swingarm angle theta (linear interpolation; clamped to the
+        travel; a non-finite angle reads the table's first row)."""
+        grid, rows = self._grid_list, self._rows
+        th = float(theta)
+        if not math.isfinite(th) or th <= grid[0]:
+            row = rows[0]
+        elif th >= grid[-1]:
+            row = rows[-1]
+        else:
+            i = bisect.bisect_right(grid, th)
+            w = (th - grid[i - 1]) / (grid[i] - grid[i - 1])
+            row = [(1.0 - w) * a + w * b for a, b in zip(rows[i - 1], rows[i])]
+        return dict(zip(CONSIDER_OUTPUTS, row))
+
+    def __post_init__(self) -> None:
+        self._grid_list = self.theta.tolist()
+        self._rows = self.sigma.tolist()
 
 
 def combine(sigmas: dict[str, float], consider: dict[str, float]) -> dict[str, float]:

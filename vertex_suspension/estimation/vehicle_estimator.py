@@ -365,10 +365,10 @@ class VehicleEstimator:
                 cs = self._consider[c].at(float(V[th]))
                 for q in CONSIDER_OUTPUTS:
                     k = d[at[q]]
-                    SG[k] = np.hypot(SG[k], cs[q])
+                    SG[k] = math.hypot(SG[k], cs[q])
                 for name, q in self._MARGIN_OF.items():
                     k = d[at[name]]
-                    SG[k] = np.hypot(SG[k], cs[q])
+                    SG[k] = math.hypot(SG[k], cs[q])
                     if SG[k] > ms.max_force_sigma:
                         VALID[k] = False
             mon = self.pipelines[c].monitor
