@@ -58,6 +58,30 @@ def false_alarms(minutes: float, workers: int, corners=CORNER_NAMES) -> tuple[fl
     return alarms / (total / 3600.0), total / 3600.0, alarms
 
 
+def _result(d: dict) -> R.CaseResult:
+    case = R.Case(d["truth"], d["scenario"], d["corner"], d["seed"])
+    return R.CaseResult(case, d["metrics"], d["alarms"], d["first_alarm_s"])
+
+
+def _run_streaming(cases, workers: int, stream: str) -> list:
+    """Every case as (before, after), in the order of ``cases``; each appended to ``stream``
+    (JSON lines) as soon as it is done."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    done = {}
+    with ProcessPoolExecutor(workers) as ex:
+        # the quick truths (compiled simulation) first, the injected effects (reference
+        # integrator) after them: a run cut short still holds every parameter case
+        todo = sorted(cases, key=lambda c: c.truth in injected.INJECTABLE)
+        futures = {ex.submit(R.run_case, c, (BEFORE, AFTER)): c for c in todo}
+        for f in as_completed(futures):
+            pair = f.result()
+            done[futures[f]] = pair
+            if stream:
+                with open(stream, "a") as fh:
+                    fh.write(json.dumps([r.as_dict() for r in pair]) + "\n")
+    return [done[c] for c in cases]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="a subset: FL and FR, a few truths")
@@ -67,19 +91,29 @@ def main() -> int:
                     help="corners (the bundled rl and rr are FL's parameters exactly: duplicates)")
     ap.add_argument("--markdown", type=str, default="")
     ap.add_argument("--json-out", type=str, default="")
+    ap.add_argument("--stream", type=str, default="",
+                    help="append each finished case to this JSON-lines file (a long run's partial results)")
+    ap.add_argument("--from-stream", type=str, default="",
+                    help="summarise the cases of a --stream file instead of running them")
     a = ap.parse_args()
     t0 = time.perf_counter()
     if a.quick:
         cases = R.cases(("clean", "compliance", "geometry", "bushing_rate-30%"), corners=("fl", "fr"))
     else:
         cases = R.cases(corners=tuple(a.corners.split(",")))
-    both = R.run_matrix(cases, (BEFORE, AFTER), a.workers)
+    if a.from_stream:
+        both = [tuple(_result(d) for d in json.loads(line)) for line in Path(a.from_stream).read_text().splitlines()]
+        order = {c: i for i, c in enumerate(cases)}
+        both.sort(key=lambda pair: order.get(pair[0].case, len(order)))
+    else:
+        both = _run_streaming(cases, a.workers, a.stream)
     before = [b for b, _ in both]
     after = [x for _, x in both]
     sb, sa = R.summary(before), R.summary(after)
     rate, hit, n = detection(after)
-    fa, hours, alarms = false_alarms(1.0 if a.quick else a.clean_minutes, a.workers,
-                                     ("fl", "fr") if a.quick else tuple(a.corners.split(",")))
+    fa, hours, alarms = (false_alarms(1.0 if a.quick else a.clean_minutes, a.workers,
+                                      ("fl", "fr") if a.quick else tuple(a.corners.split(",")))
+                         if a.clean_minutes > 0 else (math.nan, 0.0, 0))
     out = {"cases": len(cases), "coverage_min": sa["coverage_min"], "coverage_max": sa["coverage_max"],
            "coverage_in_band": sa["in_band"], "sigma_ratio_median": sa["sigma_ratio_median"],
            "valid_mean": sa["valid_mean"],
