@@ -114,7 +114,7 @@ def main() -> int:
     fa, hours, alarms = (false_alarms(1.0 if a.quick else a.clean_minutes, a.workers,
                                       ("fl", "fr") if a.quick else tuple(a.corners.split(",")))
                          if a.clean_minutes > 0 else (math.nan, 0.0, 0))
-    out = {"cases": len(cases), "coverage_min": sa["coverage_min"], "coverage_max": sa["coverage_max"],
+    out = {"cases": len(both), "cases_planned": len(cases), "coverage_min": sa["coverage_min"], "coverage_max": sa["coverage_max"],
            "coverage_in_band": sa["in_band"], "sigma_ratio_median": sa["sigma_ratio_median"],
            "valid_mean": sa["valid_mean"],
            "coverage_min_before": sb["coverage_min"], "coverage_max_before": sb["coverage_max"],
