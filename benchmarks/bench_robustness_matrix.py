@@ -3,7 +3,8 @@
 Every truth of :data:`vertex_suspension.sim.robustness.TRUTHS` (clean, the nine injected
 effects at their default range, the parameter perturbations, the actuator lag) x impulse and
 sweep x the corners (default FR and FL: in the bundled configuration RL and RR have FL's
-parameters exactly, so their cases would repeat FL's); each recording is filtered by the nominal estimator ("before") and
+parameters exactly, so their cases would repeat FL's); each recording is filtered by the nominal
+estimator ("before") and
 with the consider term and the model-gap monitor ("after"). Prints one JSON object:
 ``coverage_min``, ``sigma_ratio_median`` (after; ``*_before`` likewise), the monitor's
 ``monitor_detection_rate`` (injected effects: a first ERROR within 10 s of the excitation; the
@@ -20,7 +21,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 from vertex_suspension.model.params import CORNER_NAMES
 from vertex_suspension.sim import injected
@@ -114,7 +114,8 @@ def main() -> int:
     fa, hours, alarms = (false_alarms(1.0 if a.quick else a.clean_minutes, a.workers,
                                       ("fl", "fr") if a.quick else tuple(a.corners.split(",")))
                          if a.clean_minutes > 0 else (math.nan, 0.0, 0))
-    out = {"cases": len(both), "cases_planned": len(cases), "coverage_min": sa["coverage_min"], "coverage_max": sa["coverage_max"],
+    out = {"cases": len(both), "cases_planned": len(cases), "coverage_min": sa["coverage_min"],
+           "coverage_max": sa["coverage_max"],
            "coverage_in_band": sa["in_band"], "sigma_ratio_median": sa["sigma_ratio_median"],
            "valid_mean": sa["valid_mean"],
            "coverage_min_before": sb["coverage_min"], "coverage_max_before": sb["coverage_max"],

@@ -22,7 +22,8 @@ does not change the load cell's measurement model.
 
 What it can see (measured, docs/estimator_robustness.md): where a load cell is fitted, its
 innovations reveal member and geometry errors; the encoder's innovations alone reveal almost
-nothing, because the wheel-torque and offset states absorb a model error within a few samples. The level is OK below ``warn_z``, WARN above it, and ERROR above
+nothing, because the wheel-torque and offset states absorb a model error within a few samples.
+The level is OK below ``warn_z``, WARN above it, and ERROR above
 ``error_z`` for ``error_after`` consecutive evaluations; it returns from ERROR to OK only
 after ``clear_after`` evaluations below ``warn_z`` (hysteresis). Thresholds are set for at
 most one false ERROR per hour of clean SYNTHETIC data (measured in the benchmark).
@@ -117,7 +118,7 @@ class InnovationMonitor:
         n = e.size
         nis = e * e
         self.z_nis = float((nis.mean() - self._mu) / (self._sd / math.sqrt(n)))
-        c = sum(float(np.dot(e[l:], e[:-l])) / (n - l) for l in range(1, s.lags + 1))
+        c = sum(float(np.dot(e[lag:], e[:-lag])) / (n - lag) for lag in range(1, s.lags + 1))
         self.z_white = float(math.sqrt(n) * c / math.sqrt(s.lags))
         z = max(self.z_nis, self.z_white)
         if z > s.error_z:
