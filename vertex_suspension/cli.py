@@ -19,7 +19,8 @@ OPTIONAL_COMMAND_MODULES = ["vertex_suspension.tools.landmarks.cli", "vertex_sus
                             "vertex_suspension.tools.design.cli", "vertex_suspension.tools.tune.cli",
                             "vertex_suspension.tools.paper.cli",
                             "vertex_suspension.ros.simulate", "vertex_suspension.ros.replay",
-                            "vertex_suspension.diagnosis.cli"]
+                            "vertex_suspension.diagnosis.cli",
+                            "vertex_suspension.tools.fleet.cli"]
 
 
 def build_parser() -> argparse.ArgumentParser:

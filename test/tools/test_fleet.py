@@ -1,0 +1,167 @@
+"""The fleet runner without Ray: retries, failures kept with their reason, resume after an
+interruption; the manifest's checks; the fleet comparison's flag (tools/fleet)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from vertex_suspension.cli import main
+from vertex_suspension.model.params import ConfigError
+from vertex_suspension.tools.fleet import compare, manifest
+from vertex_suspension.tools.fleet.runner import FleetError, InProcess, Task, run_tasks
+
+ROOT = Path(__file__).resolve().parents[2]
+BAGS = ROOT / "bags"
+
+
+# -- task functions (top level: picklable) ----------------------------------------------------
+def _count(d: str, key: str) -> int:
+    p = Path(d) / f"{key}.calls"
+    n = int(p.read_text()) + 1 if p.exists() else 1
+    p.write_text(str(n))
+    return n
+
+
+def square(d: str, key: str, x: float) -> float:
+    _count(d, key)
+    return x * x
+
+
+def flaky_io(d: str, key: str) -> str:
+    if _count(d, key) == 1:
+        raise OSError("disk hiccup")
+    return "ok on the retry"
+
+
+def always_io(d: str, key: str) -> str:
+    _count(d, key)
+    raise OSError("disk gone")
+
+
+def bad_config(d: str, key: str) -> str:
+    _count(d, key)
+    raise ConfigError("Rover.swingarm_length: must be positive")
+
+
+def interrupted(d: str, key: str) -> str:
+    if _count(d, key) == 1:
+        raise KeyboardInterrupt
+    return "finished after the resume"
+
+
+def _calls(d: Path, key: str) -> int:
+    p = d / f"{key}.calls"
+    return int(p.read_text()) if p.exists() else 0
+
+
+def test_retry_once_where_it_can_help_and_keep_every_failure_with_its_reason(tmp_path):
+    d = str(tmp_path)
+    tasks = [Task("a", square, (d, "a", 3.0)), Task("flaky", flaky_io, (d, "flaky")),
+             Task("gone", always_io, (d, "gone")), Task("config", bad_config, (d, "config")),
+             Task("b", square, (d, "b", 4.0))]
+    doc = run_tasks(tasks, InProcess(), tmp_path / "summary.json", "test", progress=False)
+    t = doc["tasks"]
+    assert t["a"]["status"] == "done" and t["a"]["result"] == 9.0 and t["b"]["result"] == 16.0
+    assert t["flaky"]["status"] == "done" and t["flaky"]["attempts"] == 2
+    assert "disk hiccup" in t["flaky"]["failures"][0]["reason"]
+    assert t["gone"]["status"] == "failed" and t["gone"]["attempts"] == 2 and _calls(tmp_path, "gone") == 2
+    assert t["config"]["status"] == "failed" and t["config"]["attempts"] == 1 and _calls(tmp_path, "config") == 1
+    assert "swingarm_length" in t["config"]["reason"] and "not retried" in t["config"]["reason"]
+    assert set(doc["failed"]) == {"gone", "config"}
+    assert all(t[k]["seconds"] >= 0.0 for k in ("a", "b", "flaky"))
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["tasks"]["b"]["result"] == 16.0 and on_disk["finished"]
+
+
+def test_an_interrupted_run_resumes_without_redoing_finished_tasks(tmp_path):
+    d = str(tmp_path)
+    tasks = [Task(k, square, (d, k, float(i)), inputs={"x": i}) for i, k in enumerate(("t0", "t1"))]
+    tasks.insert(1, Task("stop", interrupted, (d, "stop")))
+    with pytest.raises(KeyboardInterrupt):
+        run_tasks(tasks, InProcess(), tmp_path / "summary.json", "test", progress=False)
+    partial = json.loads((tmp_path / "summary.json").read_text())
+    assert partial["tasks"]["t0"]["status"] == "done" and not partial["finished"]
+    assert partial["tasks"]["t1"]["status"] == "pending"
+    doc = run_tasks(tasks, InProcess(), tmp_path / "summary.json", "test", progress=False)
+    assert _calls(tmp_path, "t0") == 1                   # not redone
+    assert doc["tasks"]["t0"]["resumed"] and doc["tasks"]["t0"]["result"] == 0.0
+    assert doc["tasks"]["stop"]["result"] == "finished after the resume" and doc["tasks"]["t1"]["result"] == 1.0
+    assert doc["finished"] and doc["resumed"] == 1
+    # changed inputs are not a finished task
+    tasks[0] = Task("t0", square, (d, "t0", 5.0), inputs={"x": 5})
+    doc = run_tasks(tasks, InProcess(), tmp_path / "summary.json", "test", progress=False)
+    assert doc["tasks"]["t0"]["result"] == 25.0 and _calls(tmp_path, "t0") == 2
+
+
+def test_a_state_file_of_another_command_is_refused(tmp_path):
+    run_tasks([Task("a", square, (str(tmp_path), "a", 1.0))], InProcess(), tmp_path / "s.json", "replay",
+              progress=False)
+    with pytest.raises(FleetError, match="replay"):
+        run_tasks([Task("a", square, (str(tmp_path), "a", 1.0))], InProcess(), tmp_path / "s.json", "design",
+                  progress=False)
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_manifest_checks_name_the_rover_and_the_key(tmp_path):
+    good = _write(tmp_path / "m.yaml", f"rovers:\n  - name: a\n    corners: [fr]\n    train: [{BAGS}/impulse_00]\n"
+                                        f"    holdout: [{BAGS}/impulse_04]\n  - name: b\n"
+                                        f"    train: [{BAGS}/impulse_01]\n")
+    m = manifest.load(good)
+    assert [(r.name, c) for r, c in m.entries()] == [("a", "fr"), ("b", "fr")]
+    assert m.rovers[1].holdout == ()
+    cases = {
+        "rovers: []\n": "non-empty list",
+        f"rovers:\n  - name: a\n    train: [{BAGS}/nope]\n": "rover 'a': train: no such bag: .*nope",
+        f"rovers:\n  - name: a\n    corners: [xx]\n    train: [{BAGS}/impulse_00]\n": "rover 'a': corners",
+        f"rovers:\n  - name: a\n    train: [{BAGS}/impulse_00]\n  - name: a\n    train: [{BAGS}/impulse_00]\n":
+            "used twice",
+        f"rovers:\n  - name: a\n    trian: [{BAGS}/impulse_00]\n": "unknown key.*trian",
+        "rovers:\n  - name: a\n": "rover 'a': train: missing",
+        f"rovers:\n  - name: a\n    config: nope.yaml\n    train: [{BAGS}/impulse_00]\n": "config: no such file",
+        "rovers: [": "not YAML",
+    }
+    for text, msg in cases.items():
+        with pytest.raises(ConfigError, match=msg):
+            manifest.load(_write(tmp_path / "bad.yaml", text))
+
+
+def _entry(x: float, s: float, sel=()):
+    return {"candidate_parameters": {"friction.torque_up": {"value": x, "sigma": s, "unit": "N m"},
+                                     "mass.delta_share": {"value": 0.001, "sigma": 0.002, "unit": "1"}},
+            "selected": list(sel), "synthetic_data": True}
+
+
+def test_fleet_report_flags_the_rover_that_differs_beyond_its_uncertainty():
+    entries = {"a/fr": _entry(1.0, 4.0), "b/fr": _entry(-3.0, 5.0), "c/fr": _entry(2.0, 3.0),
+               "d/fr": _entry(60.0, 5.0, ["friction"])}
+    cmp = compare.compare(entries)
+    assert cmp["flagged_entries"] == ["d/fr"]
+    f = cmp["flags"][0]
+    assert f["parameter"] == "friction.torque_up" and f["z"] > 3.0
+    assert not any(r["flagged"] for r in cmp["parameters"]["mass.delta_share"]["entries"].values())
+    # the same offset with an uncertainty as large is not flagged
+    entries["d/fr"] = _entry(60.0, 40.0, ["friction"])
+    assert compare.compare(entries)["flags"] == []
+    # two entries: a disagreement of the pair, no culprit named
+    two = compare.compare({"a/fr": _entry(0.0, 2.0), "b/fr": _entry(30.0, 2.0)})
+    assert two["flagged_entries"] == [] and two["flags"][0]["entries"] == ["a/fr", "b/fr"]
+    md = compare.markdown(cmp, {})
+    assert "SYNTHETIC" in md and "d/fr" in md
+
+
+def test_without_a_fleet_flag_the_commands_parse_as_before(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["diagnose", "--out", str(tmp_path / "x")])             # no bags, no manifest
+    assert "bags" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["diagnose", str(BAGS / "impulse_00"), "--out", str(tmp_path / "x"), "--workers", "2"])
+    assert "--manifest" in capsys.readouterr().err
+    m = _write(tmp_path / "m.yaml", f"rovers:\n  - name: a\n    train: [{BAGS}/impulse_00]\n")
+    with pytest.raises(SystemExit):
+        main(["identify", "--manifest", str(m), str(BAGS / "impulse_00"), "--out", str(tmp_path / "y")])

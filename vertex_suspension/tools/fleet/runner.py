@@ -1,0 +1,406 @@
+"""Independent tasks, run in this process or as Ray tasks, with retries, resume and progress.
+
+A :class:`Task` is a top-level (picklable) function with its arguments and a unique ``key``.
+:func:`run_tasks` runs a list of them on an executor:
+
+* :class:`InProcess` - one after the other in this process (the default of every command);
+* :class:`RayExecutor` - as Ray tasks: a local Ray with N workers (``--workers N``) or an
+  existing cluster (``--ray ADDRESS``).
+
+Both run the same worker-side wrapper (:func:`execute`), which times the task, records the
+worker's process id, host and peak memory and the compiled-kernel cache counters, and turns an
+exception into a reported failure. What the runner does with the outcomes is the same for both:
+
+* **Retries.** A task is retried once when a retry can help: its worker process died (killed,
+  out of memory, node lost) or it raised an ``OSError`` (a transient file-system error). A
+  configuration error, a corrupt bag or any other deterministic error is not retried: the same
+  input gives the same error. Every failure is kept with its reason and the attempts made.
+* **Partial results and resume.** After every finished task the state file (the fleet
+  ``summary.json``) is rewritten atomically. A later run with the same state file skips the
+  tasks recorded as done with the same inputs (``resumed: true``) and runs the rest, so an
+  interrupted run is resumed without redoing finished work.
+* **Progress.** One tqdm bar over the tasks; per-task wall time in the summary.
+
+The compiled-kernel (numba) cache is shared by the workers: every Ray task runs with the same
+``NUMBA_CACHE_DIR`` (:func:`numba_cache_dir`), passed in the task's runtime environment, so a
+kernel compiled once is loaded from the cache by every later worker.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import os
+import socket
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+#: exception types a retry can help with (the worker's environment, not the task's input)
+RETRYABLE_ERRORS = (OSError,)
+MAX_ATTEMPTS = 2             #: the first attempt and one retry
+
+STATE_VERSION = 1
+
+
+class FleetError(RuntimeError):
+    """A fleet run cannot start (Ray missing, cluster unreachable, bad state file)."""
+
+
+@dataclass
+class Task:
+    key: str                                  #: unique within a run; names its output folder
+    fn: Callable[..., Any]                    #: a top-level function (picklable)
+    args: tuple = ()
+    kwargs: dict = field(default_factory=dict)
+    inputs: dict = field(default_factory=dict)     #: JSON description of the inputs (resume check)
+
+
+# ---------------------------------------------------------------------------------------------
+# worker side
+# ---------------------------------------------------------------------------------------------
+def _peak_rss_mb() -> float | None:
+    try:
+        import resource
+        kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        return kb / 1024.0 if sys.platform != "darwin" else kb / 2**20
+    except Exception:  # noqa: BLE001 - not available on this platform
+        return None
+
+
+def numba_counters() -> dict[str, int]:
+    """Cache hits and misses (= compilations) of this process's cached numba kernels of the
+    package, summed over the kernels and their signatures."""
+    if "numba" not in sys.modules:
+        return {"kernels": 0, "cache_hits": 0, "cache_misses": 0}
+    import gc
+
+    from numba.core.dispatcher import Dispatcher
+
+    kernels = hits = misses = 0
+    for obj in gc.get_objects():
+        if isinstance(obj, Dispatcher) and getattr(obj.py_func, "__module__", "").startswith("vertex_suspension"):
+            try:
+                st = obj.stats
+            except Exception:  # noqa: BLE001 - a kernel without a cache
+                continue
+            kernels += 1
+            hits += sum(st.cache_hits.values())
+            misses += sum(st.cache_misses.values())
+    return {"kernels": kernels, "cache_hits": hits, "cache_misses": misses}
+
+
+def execute(fn: Callable[..., Any], args: tuple, kwargs: dict, key: str, pid_dir: str | None) -> dict:
+    """Run one task and describe what happened (the worker side of both executors).
+
+    Never raises for an exception of the task: it is returned as ``error`` with its type, a
+    short traceback and whether a retry can help. Output the task prints is captured and its
+    tail returned (``log``): the fleet's one progress bar stays readable."""
+    pid = os.getpid()
+    pid_file = None
+    if pid_dir:
+        pid_file = Path(pid_dir) / f"{key}.pid"
+        with contextlib.suppress(OSError):
+            pid_file.parent.mkdir(parents=True, exist_ok=True)
+            pid_file.write_text(f"{pid}\n")
+    before = numba_counters()
+    buf = io.StringIO()
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"pid": pid, "host": socket.gethostname()}
+    try:
+        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+            out["result"] = fn(*args, **kwargs)
+        out["ok"] = True
+    except Exception as exc:  # noqa: BLE001 - reported, never lost
+        out["ok"] = False
+        out["error"] = f"{type(exc).__name__}: {exc}"
+        out["error_type"] = type(exc).__name__
+        out["retryable"] = isinstance(exc, RETRYABLE_ERRORS)
+        out["traceback"] = "".join(traceback.format_exception(exc)[-4:])
+    out["seconds"] = time.perf_counter() - t0
+    after = numba_counters()
+    out["numba"] = {"kernels": after["kernels"],
+                    "cache_hits": after["cache_hits"] - before["cache_hits"],
+                    "compiled": after["cache_misses"] - before["cache_misses"]}
+    out["peak_rss_mb"] = _peak_rss_mb()
+    out["log_tail"] = buf.getvalue()[-2000:]
+    if pid_file is not None:
+        with contextlib.suppress(OSError):
+            pid_file.unlink()
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# executors
+# ---------------------------------------------------------------------------------------------
+class InProcess:
+    """Run the tasks one after the other in this process (the commands' default)."""
+
+    kind = "in-process"
+    workers = 1
+
+    def describe(self) -> dict:
+        return {"kind": self.kind}
+
+    def run(self, tasks: Sequence[Task], pid_dir: str | None):
+        """Yield (task, outcome) as each finishes; an outcome is :func:`execute`'s dict."""
+        for t in tasks:
+            yield t, execute(t.fn, t.args, t.kwargs, t.key, pid_dir)
+
+    def close(self) -> None:
+        pass
+
+
+def numba_cache_dir() -> str:
+    """The compiled-kernel cache the workers share: ``NUMBA_CACHE_DIR`` of this process when
+    set (on a cluster, a directory every node can write), else a per-user cache directory."""
+    d = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "vertex_suspension", "numba")
+    return os.path.abspath(d)
+
+
+class RayExecutor:
+    """Run the tasks as Ray tasks, as many at a time as the cluster has CPUs.
+
+    ``workers``: start a local Ray with that many CPUs (no dashboard). ``address``: join a
+    running cluster (``ray start --head`` on one machine, ``ray start --address HEAD:6379`` on
+    the others; ``auto`` finds the local one). A Ray session already started in this process
+    (``ray.is_initialized()``) is used as it is and left running."""
+
+    kind = "ray"
+
+    def __init__(self, workers: int | None = None, address: str | None = None,
+                 cache_dir: str | None = None, env: Mapping[str, str] | None = None):
+        if workers is not None and workers < 1:
+            raise FleetError(f"--workers must be at least 1 (got {workers})")
+        try:
+            import ray
+        except ImportError as exc:        # pragma: no cover - ray is a pinned dependency
+            raise FleetError("--workers/--ray need Ray: pip install ray==2.60.0") from exc
+        self.ray = ray
+        self.cache_dir = cache_dir or numba_cache_dir()
+        with contextlib.suppress(OSError):
+            os.makedirs(self.cache_dir, exist_ok=True)
+        self.env = {"NUMBA_CACHE_DIR": self.cache_dir, **(env or {})}
+        self.address = address
+        self.started = False
+        if not ray.is_initialized():
+            opts: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                    "configure_logging": False}
+            try:
+                if address:
+                    ray.init(address=address, **opts)
+                else:
+                    ray.init(num_cpus=int(workers or os.cpu_count() or 1), **opts)
+            except Exception as exc:  # noqa: BLE001 - a clear error, not a trace
+                raise FleetError(f"cannot start Ray ({'address ' + address if address else 'local'}): {exc}") from exc
+            self.started = True
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.workers = int(workers) if workers and not address else cpus
+        self._remote = ray.remote(execute).options(num_cpus=1, max_retries=0,
+                                                   runtime_env={"env_vars": dict(self.env)})
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, "workers": self.workers, "address": self.address,
+                "cluster_cpus": int(self.ray.cluster_resources().get("CPU", 0)),
+                "numba_cache_dir": self.cache_dir}
+
+    def run(self, tasks: Sequence[Task], pid_dir: str | None):
+        ray = self.ray
+        pending = {}
+        queue = list(tasks)
+        limit = max(1, self.workers)
+
+        def submit():
+            while queue and len(pending) < limit:
+                t = queue.pop(0)
+                pending[self._remote.remote(t.fn, t.args, t.kwargs, t.key, pid_dir)] = t
+
+        submit()
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                ref = done[0]
+                t = pending.pop(ref)
+                try:
+                    outcome = ray.get(ref)
+                except Exception as exc:  # noqa: BLE001 - the worker died or the task was lost
+                    outcome = {"ok": False, "error": _ray_reason(exc), "error_type": type(exc).__name__,
+                               "retryable": True, "seconds": None}
+                submit()
+                yield t, outcome
+        finally:
+            for ref in pending:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref, force=True)
+
+    def close(self) -> None:
+        if self.started:
+            self.ray.shutdown()
+            self.started = False
+
+
+def _ray_reason(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    first = next((ln for ln in text if ln.strip()), "")
+    name = type(exc).__name__
+    if "WorkerCrashed" in name or "died" in " ".join(text[:3]).lower():
+        return f"worker died ({name}): {first[:300]}"
+    return f"{name}: {first[:300]}"
+
+
+def make_executor(workers: int | None = None, address: str | None = None) -> InProcess | RayExecutor:
+    """No flag: in-process; ``workers`` or ``address``: Ray."""
+    if workers is None and not address:
+        return InProcess()
+    return RayExecutor(workers=workers, address=address)
+
+
+# ---------------------------------------------------------------------------------------------
+# the runner
+# ---------------------------------------------------------------------------------------------
+def _write_json(path: Path, doc: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(doc, indent=1, allow_nan=False, default=_default) + "\n")
+    os.replace(tmp, path)
+
+
+def _default(o: Any) -> Any:
+    try:
+        import numpy as np
+        if isinstance(o, np.generic):
+            v = o.item()
+            return None if isinstance(v, float) and v != v else v
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:       # pragma: no cover
+        pass
+    return str(o)
+
+
+def load_state(path: Path, command: str) -> dict:
+    """The tasks a previous run with this state file finished (key -> record)."""
+    if not path.exists():
+        return {}
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise FleetError(f"{path}: not a fleet summary ({exc}); choose another --out") from None
+    if not isinstance(doc, dict) or doc.get("fleet_state_version") != STATE_VERSION:
+        raise FleetError(f"{path} exists and is not a fleet summary; choose another --out")
+    if doc.get("command") != command:
+        raise FleetError(f"{path} is the summary of a fleet '{doc.get('command')}' run, not '{command}'; "
+                         "choose another --out")
+    return {k: r for k, r in (doc.get("tasks") or {}).items() if r.get("status") == "done"}
+
+
+def run_tasks(tasks: Sequence[Task], executor, state_path: str | Path, command: str,
+              progress: bool = True, extra: Mapping[str, Any] | None = None,
+              is_done: Callable[[Task, dict], bool] | None = None,
+              on_result: Callable[[Task, dict], None] | None = None,
+              desc: str | None = None) -> dict:
+    """Run ``tasks`` on ``executor``; return (and keep writing) the fleet summary.
+
+    ``is_done(task, record)``: whether a task recorded as done by an earlier run is still done
+    (its outputs exist); ``on_result(task, record)``: called in this process after every
+    finished task (partial outputs)."""
+    keys = [t.key for t in tasks]
+    if len(set(keys)) != len(keys):
+        raise FleetError("task keys must be unique")
+    state_path = Path(state_path)
+    previous = load_state(state_path, command)
+    pid_dir = str(state_path.parent / ".fleet" / "running")
+    records: dict[str, dict] = {}
+    todo: list[Task] = []
+    for t in tasks:
+        rec = previous.get(t.key)
+        if rec is not None and rec.get("inputs") == _jsonable(t.inputs) and (is_done is None or is_done(t, rec)):
+            records[t.key] = {**rec, "resumed": True}
+        else:
+            records[t.key] = {"status": "pending", "inputs": _jsonable(t.inputs), "attempts": 0, "failures": []}
+            todo.append(t)
+    t_start = time.perf_counter()
+    head = {"fleet_state_version": STATE_VERSION, "command": command, "engine": executor.describe(),
+            **(dict(extra) if extra else {})}
+
+    def doc(final: bool) -> dict:
+        counts: dict[str, int] = {}
+        for r in records.values():
+            counts[r["status"]] = counts.get(r["status"], 0) + 1
+        done = [r for r in records.values() if r["status"] == "done" and not r.get("resumed")]
+        secs = [r["seconds"] for r in done if r.get("seconds") is not None]
+        rss = [r["peak_rss_mb"] for r in done if r.get("peak_rss_mb") is not None]
+        return {**head, "finished": final and counts.get("pending", 0) == 0,
+                "counts": counts, "resumed": sum(1 for r in records.values() if r.get("resumed")),
+                "wall_s": time.perf_counter() - t_start,
+                "task_seconds_total": sum(secs), "task_seconds_max": max(secs) if secs else None,
+                "worker_peak_rss_mb_max": max(rss) if rss else None,
+                "compiled_in_workers": sum((r.get("numba") or {}).get("compiled", 0) for r in done),
+                "failed": {k: r["reason"] for k, r in records.items() if r["status"] == "failed"},
+                "tasks": records}
+
+    _write_json(state_path, doc(False))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="task", desc=desc or command,
+                   file=sys.stderr, mininterval=0.2, dynamic_ncols=True)
+    attempts: dict[str, int] = {t.key: 0 for t in todo}
+    queue = list(todo)
+    try:
+        while queue:
+            retry: list[Task] = []
+            for t, out in executor.run(queue, pid_dir):
+                attempts[t.key] += 1
+                rec = records[t.key]
+                rec["attempts"] = attempts[t.key]
+                if out.get("ok"):
+                    rec.update({"status": "done", "seconds": out.get("seconds"), "worker": {
+                        "pid": out.get("pid"), "host": out.get("host")}, "peak_rss_mb": out.get("peak_rss_mb"),
+                        "numba": out.get("numba"), "result": _jsonable(out.get("result"))})
+                    rec.pop("reason", None)
+                    if on_result is not None:
+                        on_result(t, rec)
+                else:
+                    rec["failures"].append({"attempt": attempts[t.key], "reason": out.get("error"),
+                                            "seconds": out.get("seconds"),
+                                            "traceback": out.get("traceback")})
+                    can_retry = bool(out.get("retryable")) and attempts[t.key] < MAX_ATTEMPTS
+                    rec["reason"] = out.get("error")
+                    if can_retry:
+                        rec["status"] = "pending"
+                        retry.append(t)
+                    else:
+                        rec["status"] = "failed"
+                        if not out.get("retryable"):
+                            rec["reason"] = f"{out.get('error')} (not retried: the same input gives the same error)"
+                if bar is not None and rec["status"] != "pending":
+                    bar.update(1)
+                _write_json(state_path, doc(False))
+            queue = retry
+    finally:
+        if bar is not None:
+            bar.close()
+        final = doc(True)
+        _write_json(state_path, final)
+    return final
+
+
+def _jsonable(o: Any) -> Any:
+    """A JSON-safe copy: numpy scalars and arrays as Python values, NaN and inf as null."""
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, (str, int, bool)) or o is None:
+        return o
+    v = _default(o)
+    return _jsonable(v) if not isinstance(v, str) or isinstance(o, str) else v
