@@ -87,7 +87,7 @@ def test_replay_fleet_equals_serial_and_keeps_going_past_damaged_bags(session, t
     assert rc == 1                                       # one failed, one incomplete
     doc = json.loads((out / "summary.json").read_text())
     t = doc["tasks"]
-    assert doc["engine"]["kind"] == "ray" and doc["finished"]
+    assert doc["engine"]["kind"] == "ray" and doc["finished"] and doc["synthetic_data"]
     assert t["garbage"]["status"] == "failed" and t["garbage"]["attempts"] == 1
     assert "not retried" in t["garbage"]["reason"]
     assert t["truncated"]["status"] == "done" and not t["truncated"]["result"]["complete"]

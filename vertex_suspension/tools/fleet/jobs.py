@@ -109,8 +109,15 @@ def cmd_replay_fleet(paths: Sequence[str], out: str, params: str | None, executo
                   inputs={"bag": os.path.abspath(p), "params": os.path.abspath(params) if params else None,
                           "plots": plots, "csv": csv})
              for n, p in zip(names, paths)]
+    synthetic = False
+    for p in paths:
+        try:
+            synthetic = synthetic or bags.is_synthetic(bags.custom_data(p))
+        except Exception:  # noqa: BLE001 - an unreadable bag fails in its own task
+            pass
     doc = run_tasks(tasks, executor, outdir / SUMMARY, "replay", progress=progress,
-                    is_done=lambda t, rec: (outdir / t.key / "summary.json").exists(), desc="replay (bags)")
+                    is_done=lambda t, rec: (outdir / t.key / "summary.json").exists(), desc="replay (bags)",
+                    extra={"synthetic_data": synthetic})
     incomplete = {k: r["result"]["warning"] for k, r in doc["tasks"].items()
                   if r["status"] == "done" and not r["result"]["complete"]}
     _report(doc, outdir, incomplete)

@@ -1,0 +1,147 @@
+"""Fleet on Ray against the serial run, on this machine (2 cores; shared, so run it with both
+cores free and read the figures as what one run measured).
+
+* ``replay_fleet_speedup_2w``: 8 bags (SYNTHETIC, ``simulate slope --seed 1..8``, 120 s each,
+  written once into a temporary folder), one task per bag: in-process one after the other,
+  against 2 Ray workers. The Ray session is started before the clock (its start is
+  ``ray_start_s``); the workers are fresh processes, their start-up is inside the clock.
+* ``blindtest_speedup_2w``: 8 blind-test trials (seed 2026, the short protocol ``--small``:
+  ``SMALL_TRAIN`` / ``SMALL_HOLDOUT``), serial ``blindtest.run`` against 2 Ray workers.
+* ``ray_overhead_s``: one bag (``bags/impulse_00``) through ``replay --workers 2`` (Ray start,
+  the task, shutdown: the whole command) minus the same bag replayed in-process.
+  ``ray_overhead_session_s``: the same on a running session (task submission and a fresh
+  worker's start-up only).
+* ``worker_peak_rss_mb``: the largest peak resident memory of a worker over these runs.
+
+Each figure is one measurement (the runs take minutes), not a median.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT))
+# the subprocesses and the Ray workers import this checkout of the package
+os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])
+
+N_BAGS = 8
+N_TRIALS = 8
+SEED = 2026
+_MEMO: dict[str, float] = {}
+
+
+def _bags(tmp: Path) -> list[str]:
+    paths = []
+    for i in range(1, N_BAGS + 1):
+        p = tmp / f"slope_{i}"
+        subprocess.run([sys.executable, "-m", "vertex_suspension", "simulate", "slope", "--seed", str(i),
+                        "--out", str(p)], check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+        paths.append(str(p))
+    return paths
+
+
+def _measure() -> dict[str, float]:
+    if _MEMO:
+        return _MEMO
+    import ray
+
+    from vertex_suspension.diagnosis import blindtest
+    from vertex_suspension.diagnosis import generate as G
+    from vertex_suspension.model.params import load_config
+    from vertex_suspension.ros.replay import cmd_replay
+    from vertex_suspension.tools.fleet.jobs import blindtest_fleet, cmd_replay_fleet
+    from vertex_suspension.tools.fleet.runner import InProcess, RayExecutor
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_fleet_"))
+    rss: list[float] = []
+    try:
+        bags = _bags(tmp)
+        one = str(ROOT / "bags" / "impulse_00")
+        # warm this process's kernels and the workers' shared cache, outside every clock
+        cmd_replay([one], str(tmp / "warm_serial"), progress=False, plots=False)
+        subprocess.run([sys.executable, "-m", "vertex_suspension", "replay", one, "--out", str(tmp / "warm_ray"),
+                        "--workers", "2", "--no-progress", "--no-plots"], check=True, cwd=ROOT,
+                       stdout=subprocess.DEVNULL)
+
+        # one bag: the whole command through Ray, against in-process
+        t = time.perf_counter()
+        cmd_replay([one], str(tmp / "one_serial"), progress=False)
+        serial_one = time.perf_counter() - t
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "vertex_suspension", "replay", one, "--out", str(tmp / "one_ray"),
+                        "--workers", "2", "--no-progress"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+        ray_one_cmd = time.perf_counter() - t
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "vertex_suspension", "replay", one, "--out", str(tmp / "one_cli"),
+                        "--no-progress"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+        serial_one_cmd = time.perf_counter() - t
+
+        t = time.perf_counter()
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        ray_start = time.perf_counter() - t
+        t = time.perf_counter()
+        cmd_replay_fleet([one], str(tmp / "one_session"), None, RayExecutor(workers=2, env={"BENCH": "one"}),
+                         progress=False)
+        ray_one_session = time.perf_counter() - t
+
+        # 8 bags
+        t = time.perf_counter()
+        cmd_replay_fleet(bags, str(tmp / "replay_serial"), None, InProcess(), progress=False)
+        replay_serial = time.perf_counter() - t
+        t = time.perf_counter()
+        cmd_replay_fleet(bags, str(tmp / "replay_ray"), None, RayExecutor(workers=2, env={"BENCH": "replay"}),
+                         progress=False)
+        replay_ray = time.perf_counter() - t
+        doc = json.loads((tmp / "replay_ray" / "summary.json").read_text())
+        rss += [r["peak_rss_mb"] for r in doc["tasks"].values() if r.get("peak_rss_mb")]
+
+        # 8 blind-test trials, short protocol
+        p = load_config().corner("fr")
+        kw = dict(train=G.SMALL_TRAIN, hold=G.SMALL_HOLDOUT)
+        t = time.perf_counter()
+        blindtest.run(p, N_TRIALS, SEED, tmp / "bt_serial", progress=False, **kw)
+        bt_serial = time.perf_counter() - t
+        t = time.perf_counter()
+        res = blindtest_fleet(p, N_TRIALS, SEED, tmp / "bt_ray", RayExecutor(workers=2, env={"BENCH": "bt"}),
+                              progress=False, **kw)
+        bt_ray = time.perf_counter() - t
+        rss += [r["peak_rss_mb"] for r in res["fleet"]["tasks"].values() if r.get("peak_rss_mb")]
+        same = json.loads((tmp / "bt_serial" / "blindtest.json").read_text())["confusion"] == \
+            json.loads((tmp / "bt_ray" / "blindtest.json").read_text())["confusion"]
+        ray.shutdown()
+        _MEMO.update({
+            "replay_fleet_speedup_2w": replay_serial / replay_ray,
+            "replay_fleet_serial_s": replay_serial, "replay_fleet_ray_s": replay_ray,
+            "blindtest_speedup_2w": bt_serial / bt_ray,
+            "blindtest_serial_s": bt_serial, "blindtest_ray_s": bt_ray,
+            "blindtest_same_confusion": float(same),
+            "ray_overhead_s": ray_one_cmd - serial_one_cmd,
+            "ray_overhead_session_s": ray_one_session - serial_one,
+            "ray_start_s": ray_start,
+            "worker_peak_rss_mb": max(rss) if rss else float("nan"),
+        })
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
+        shutil.rmtree(tmp, ignore_errors=True)
+    return _MEMO
+
+
+def _fig(name: str):
+    return lambda: _measure()[name]
+
+
+BENCHMARKS = {k: _fig(k) for k in ("replay_fleet_speedup_2w", "blindtest_speedup_2w", "ray_overhead_s",
+                                   "ray_overhead_session_s", "ray_start_s", "worker_peak_rss_mb")}
+
+
+if __name__ == "__main__":
+    print(json.dumps(_measure(), indent=1))
