@@ -17,6 +17,7 @@ Each figure is one measurement (the runs take minutes), not a median.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -49,8 +50,13 @@ def _bags(tmp: Path) -> list[str]:
 
 
 def _measure() -> dict[str, float]:
-    if _MEMO:
-        return _MEMO
+    if not _MEMO:
+        with contextlib.redirect_stdout(sys.stderr):       # the commands' lines, not the figures
+            _run()
+    return _MEMO
+
+
+def _run() -> None:
     import ray
 
     from vertex_suspension.diagnosis import blindtest
@@ -132,7 +138,6 @@ def _measure() -> dict[str, float]:
         if ray.is_initialized():
             ray.shutdown()
         shutil.rmtree(tmp, ignore_errors=True)
-    return _MEMO
 
 
 def _fig(name: str):

@@ -1,7 +1,8 @@
 """Fleet runs on a real local Ray (2 CPUs, no dashboard), one session shared by the module:
 the same answers as the serial commands, a corrupt bag and a configuration error reported
-without losing the other tasks, a worker process killed mid-run and retried, and fresh workers
-loading the compiled kernels from the shared cache instead of compiling them.
+without losing the other tasks, a worker process killed mid-run and retried, fresh workers
+loading the compiled kernels from the shared cache instead of compiling them, and a command
+joining a running cluster with ``--ray ADDRESS``.
 
 The bags are the bundled SYNTHETIC bags (and damaged copies of one); the blind test's data is
 SYNTHETIC by construction. These tests show that a fleet run reproduces the serial run; they
@@ -13,6 +14,8 @@ import json
 import os
 import shutil
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -215,3 +218,20 @@ def test_manifest_gives_the_serial_reports_and_configurations_and_reports_a_bad_
     as_built = out / "rover_a" / "fr" / "as_built.yaml"
     assert as_built.read_text().startswith("# As-built configuration identified")
     load_config(as_built)
+
+
+def test_ray_address_joins_a_running_cluster(session, tmp_path):
+    """``--ray ADDRESS`` from another process: this module's session stands in for a cluster
+    started with ``ray start --head``."""
+    addr = ray.get_runtime_context().gcs_address
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    out = tmp_path / "joined"
+    r = subprocess.run([sys.executable, "-m", "vertex_suspension", "replay", str(BAGS / "impulse_06"), "--out",
+                        str(out), "--ray", addr, "--no-plots", "--no-progress"], capture_output=True, text=True,
+                       timeout=600, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads((out / "summary.json").read_text())
+    assert doc["engine"]["address"] == addr and doc["engine"]["cluster_cpus"] == 2
+    assert doc["tasks"]["impulse_06"]["status"] == "done"
+    assert (out / "impulse_06" / "outputs.csv").exists()
+    assert ray.is_initialized()                  # the joining command left the cluster running
