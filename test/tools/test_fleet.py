@@ -148,6 +148,11 @@ def test_fleet_report_flags_the_rover_that_differs_beyond_its_uncertainty():
     # the same offset with an uncertainty as large is not flagged
     entries["d/fr"] = _entry(60.0, 40.0, ["friction"])
     assert compare.compare(entries)["flags"] == []
+    # a parameter whose fit carries an identifiability warning is shown, not compared
+    entries["d/fr"] = _entry(60.0, 5.0, ["friction"])
+    entries["d/fr"]["candidate_parameters"]["friction.torque_up"].update(comparable=False, why_not=["at a bound"])
+    cmp2 = compare.compare(entries)
+    assert cmp2["flags"] == [] and not cmp2["parameters"]["friction.torque_up"]["entries"]["d/fr"]["usable"]
     # two entries: a disagreement of the pair, no culprit named
     two = compare.compare({"a/fr": _entry(0.0, 2.0), "b/fr": _entry(30.0, 2.0)})
     assert two["flagged_entries"] == [] and two["flags"][0]["entries"] == ["a/fr", "b/fr"]
@@ -165,3 +170,21 @@ def test_without_a_fleet_flag_the_commands_parse_as_before(tmp_path, capsys):
     m = _write(tmp_path / "m.yaml", f"rovers:\n  - name: a\n    train: [{BAGS}/impulse_00]\n")
     with pytest.raises(SystemExit):
         main(["identify", "--manifest", str(m), str(BAGS / "impulse_00"), "--out", str(tmp_path / "y")])
+
+
+def test_a_candidate_at_a_bound_or_with_a_warning_is_not_compared():
+    """The values of an effect-free bundled-bag diagnosis: a stiction peak at its lower bound
+    (zero) leaves the velocity scale undetermined, with a sigma far too small to trust."""
+    rep = {"verdict": "no significant gap", "selected": [], "synthetic_data": True,
+           "final": {"holdout_reduction": 0.0, "parameters": {}},
+           "candidates": [
+               {"name": "stiction", "warnings": [], "parameters": {
+                   "stiction.peak": {"value": 0.0, "sigma": 2.94, "bounds": [0.0, 600.0]},
+                   "stiction.velocity": {"value": 0.0242, "sigma": 6.1e-06, "bounds": [0.001, 0.1]}}},
+               {"name": "damping", "warnings": ["damping.exponent at its bound"], "parameters": {
+                   "damping.c_up": {"value": -146.0, "sigma": 177.0, "bounds": [-1500.0, 30000.0]}}},
+               {"name": "friction", "warnings": [], "parameters": {
+                   "friction.torque_up": {"value": -7.4, "sigma": 4.7, "bounds": [-9.0, 400.0]}}}]}
+    e = compare.entry(rep)["candidate_parameters"]
+    assert not e["stiction.velocity"]["comparable"] and not e["stiction.peak"]["comparable"]
+    assert not e["damping.c_up"]["comparable"] and e["friction.torque_up"]["comparable"]

@@ -15,7 +15,11 @@ An entry is flagged when ``|z_i| > Z_FLAG`` (3): it differs from the others beyo
 their uncertainty. Flagged entries leave the pool one at a time, the worst first, so one odd
 rover does not drag the pool towards itself and flag the others. With two entries only, a disagreement is reported for the pair: two
 values cannot say which one is the odd one out. A parameter without a finite sigma is shown but
-not used.
+not used, and so are the parameters of a candidate with an identifiability warning or with a
+parameter at a bound (:func:`entry`).
+
+Each task's as-built configuration is written after its report; if the configuration writer
+fails, the report stays and the failure is listed (``as_built_error``, exit code 1).
 """
 from __future__ import annotations
 
@@ -50,22 +54,45 @@ def diagnose_entry(config: str | None, corner: str, train: Sequence[str], holdou
     d = diagnose(p, tr, ho, effects=list(effects) if effects else None, progress=False, seed=seed)
     final = Path(outdir)
     tmp = _fresh(final)
+    as_built_error = None
     with _partial(tmp):
         rep = report.write(d, tmp)
-        _, notes = write_config(d, tmp / "as_built.yaml", config)
+        try:
+            _, notes = write_config(d, tmp / "as_built.yaml", config)
+        except ConfigError as exc:       # the report stands; the configuration writer failed
+            as_built_error, notes = str(exc), []
+            (tmp / "as_built.yaml").unlink(missing_ok=True)
     _commit(tmp, final)
+    return {**entry(rep), "identify_notes": notes, "as_built": None if as_built_error else "as_built.yaml",
+            "as_built_error": as_built_error, "folder": str(Path(final.parent.name) / final.name)}
+
+
+def _at_bound(v: dict) -> bool:
+    b, x = v.get("bounds"), v.get("value")
+    if not b or x is None or b[0] is None or b[1] is None:
+        return False
+    tol = 1e-9 * max(1.0, abs(b[1] - b[0]))
+    return abs(x - b[0]) <= tol or abs(x - b[1]) <= tol
+
+
+def entry(rep: dict) -> dict:
+    """What the fleet report uses of one ``report.json``. A candidate's parameters are left out
+    of the comparison (``comparable: false``) when the candidate carries an identifiability
+    warning or one of its parameters sits at a bound: its Jacobian sigma then says nothing
+    (a stiction peak at zero leaves its velocity scale undetermined, whatever sigma it gets)."""
     params: dict[str, dict] = {}
     for c in rep["candidates"]:
-        for k, v in c["parameters"].items():
-            if not v.get("per_event"):
-                params[k] = {"value": v["value"], "sigma": v["sigma"], "unit": v.get("unit"),
-                             "null": v.get("null"), "warnings": c.get("warnings", [])}
+        ps = {k: v for k, v in c["parameters"].items() if not v.get("per_event")}
+        bound = [k for k, v in ps.items() if _at_bound(v)]
+        why = list(c.get("warnings") or []) + [f"{k} at a bound" for k in bound]
+        for k, v in ps.items():
+            params[k] = {"value": v["value"], "sigma": v["sigma"], "unit": v.get("unit"), "null": v.get("null"),
+                         "bounds": v.get("bounds"), "comparable": not why, "why_not": why}
     return {"verdict": rep["verdict"], "selected": rep["selected"], "synthetic_data": rep["synthetic_data"],
             "holdout_reduction": rep["final"]["holdout_reduction"],
             "final_parameters": {k: {"value": v.get("value"), "sigma": v.get("sigma"), "unit": v.get("unit")}
                                  for k, v in rep["final"]["parameters"].items() if not v.get("per_event")},
-            "candidate_parameters": params, "identify_notes": notes,
-            "folder": str(Path(final.parent.name) / final.name)}
+            "candidate_parameters": params}
 
 
 def compare(entries: dict[str, dict], z_flag: float = Z_FLAG) -> dict:
@@ -80,9 +107,10 @@ def compare(entries: dict[str, dict], z_flag: float = Z_FLAG) -> dict:
             if v is None:
                 continue
             x, s = v.get("value"), v.get("sigma")
-            usable = x is not None and s is not None and math.isfinite(x) and math.isfinite(s) and s > 0
+            usable = (x is not None and s is not None and math.isfinite(x) and math.isfinite(s) and s > 0
+                      and v.get("comparable", True))
             rows[en] = {"value": x, "sigma": s, "unit": v.get("unit"), "usable": usable, "z": None,
-                        "flagged": False}
+                        "flagged": False, "why_not": v.get("why_not") or ([] if usable else ["no finite sigma"])}
         use = [k for k, r in rows.items() if r["usable"]]
         pair = None
         if len(use) == 2:
@@ -132,12 +160,13 @@ def _fmt(x: float | None) -> str:
     return "-" if x is None else f"{x:.4g}"
 
 
-def markdown(cmp: dict, failed: dict[str, str]) -> str:
+def markdown(cmp: dict, failed: dict[str, str], no_config: dict[str, str] | None = None) -> str:
     synth = " (SYNTHETIC data)" if cmp["synthetic_data"] else ""
     L = [f"# Fleet report{synth}", "",
          f"Each rover/corner's candidate parameters (fitted one candidate at a time on its own training "
          f"bags) against the pooled value of the others: z = (x - m) / sqrt(sigma^2 + sigma_m^2); "
-         f"flagged when |z| > {cmp['z_flag']:g}.", ""]
+         f"flagged when |z| > {cmp['z_flag']:g}. Not compared: a candidate with an identifiability warning "
+         f"or a parameter at a bound (its sigma says nothing), and a parameter without a finite sigma.", ""]
     if cmp["flags"]:
         L += ["## Flagged", ""]
         for f in cmp["flags"]:
@@ -155,6 +184,9 @@ def markdown(cmp: dict, failed: dict[str, str]) -> str:
     if failed:
         L += ["", "## Failed tasks (left out of the comparison)", ""]
         L += [f"- {k}: {v}" for k, v in failed.items()]
+    if no_config:
+        L += ["", "## Reports without an as-built configuration (the writer failed)", ""]
+        L += [f"- {k}: {v}" for k, v in no_config.items()]
     L += ["", "## Parameters", ""]
     ents = list(cmp["selected"])
     L += ["| parameter | " + " | ".join(ents) + " |", "|---" * (len(ents) + 1) + "|"]
@@ -165,7 +197,7 @@ def markdown(cmp: dict, failed: dict[str, str]) -> str:
             if r is None:
                 cells.append("")
                 continue
-            z = "" if r["z"] is None else f" (z {r['z']:+.1f})"
+            z = " (not compared)" if not r["usable"] else ("" if r["z"] is None else f" (z {r['z']:+.1f})")
             cells.append(("**" if r["flagged"] else "") + f"{_fmt(r['value'])} ± {_fmt(r['sigma'])}{z}"
                          + ("**" if r["flagged"] else ""))
         unit = next((r["unit"] for r in t["entries"].values() if r.get("unit")), "")
@@ -193,14 +225,20 @@ def cmd_manifest_fleet(manifest: str, out: str, executor, effects: str | None = 
     doc = run_tasks(tasks, executor, outdir / SUMMARY, "manifest", progress=progress,
                     is_done=lambda t, rec: (outdir / label[t.key] / "report.json").exists(),
                     extra={"manifest": m.path, "requested_as": command}, desc=f"{command} (rover/corner)")
-    entries = {label[k]: r["result"] for k, r in doc["tasks"].items() if r["status"] == "done"}
+    entries = {}
+    for k, r in doc["tasks"].items():      # from the reports on disk: resumed tasks included
+        if r["status"] == "done":
+            entries[label[k]] = entry(json.loads((outdir / label[k] / "report.json").read_text()))
     failed = {label[k]: v for k, v in doc["failed"].items()}
+    no_config = {label[k]: r["result"]["as_built_error"] for k, r in doc["tasks"].items()
+                 if r["status"] == "done" and (r.get("result") or {}).get("as_built_error")}
     cmp = compare(entries)
-    (outdir / "fleet_report.json").write_text(json.dumps({**cmp, "failed": failed}, indent=1) + "\n")
-    (outdir / "fleet_report.md").write_text(markdown(cmp, failed))
-    _report(doc, outdir)
+    (outdir / "fleet_report.json").write_text(json.dumps({**cmp, "failed": failed, "as_built_not_written": no_config},
+                                                         indent=1) + "\n")
+    (outdir / "fleet_report.md").write_text(markdown(cmp, failed, no_config))
+    _report(doc, outdir, no_config)
     if cmp["flags"]:
         print("flagged: " + "; ".join(f"{f.get('entry') or ' and '.join(f['entries'])} {f['parameter']} "
                                       f"(z {f['z']:.1f})" for f in cmp["flags"][:5]))
     print(f"wrote {outdir / 'fleet_report.md'}")
-    return 0 if not failed else 1
+    return 0 if not failed and not no_config else 1
