@@ -148,7 +148,7 @@ def test_fleet_report_flags_the_rover_that_differs_beyond_its_uncertainty():
     # the same offset with an uncertainty as large is not flagged
     entries["d/fr"] = _entry(60.0, 40.0, ["friction"])
     assert compare.compare(entries)["flags"] == []
-    # a parameter whose fit carries an identifiability warning is shown, not compared
+    # a parameter whose fit sits at a bound is shown, not compared
     entries["d/fr"] = _entry(60.0, 5.0, ["friction"])
     entries["d/fr"]["candidate_parameters"]["friction.torque_up"].update(comparable=False, why_not=["at a bound"])
     cmp2 = compare.compare(entries)
@@ -172,7 +172,7 @@ def test_without_a_fleet_flag_the_commands_parse_as_before(tmp_path, capsys):
         main(["identify", "--manifest", str(m), str(BAGS / "impulse_00"), "--out", str(tmp_path / "y")])
 
 
-def test_a_candidate_at_a_bound_or_with_a_warning_is_not_compared():
+def test_a_candidate_with_a_parameter_at_a_bound_is_not_compared():
     """The values of an effect-free bundled-bag diagnosis: a stiction peak at its lower bound
     (zero) leaves the velocity scale undetermined, with a sigma far too small to trust."""
     rep = {"verdict": "no significant gap", "selected": [], "synthetic_data": True,
@@ -183,7 +183,8 @@ def test_a_candidate_at_a_bound_or_with_a_warning_is_not_compared():
                    "stiction.velocity": {"value": 0.0242, "sigma": 6.1e-06, "bounds": [0.001, 0.1]}}},
                {"name": "damping", "warnings": ["damping.exponent at its bound"], "parameters": {
                    "damping.c_up": {"value": -146.0, "sigma": 177.0, "bounds": [-1500.0, 30000.0]}}},
-               {"name": "friction", "warnings": [], "parameters": {
+               {"name": "friction", "warnings": ["confounded with damping on the training data (cos 0.956)"],
+                "parameters": {
                    "friction.torque_up": {"value": -7.4, "sigma": 4.7, "bounds": [-9.0, 400.0]}}}]}
     e = compare.entry(rep)["candidate_parameters"]
     assert not e["stiction.velocity"]["comparable"] and not e["stiction.peak"]["comparable"]

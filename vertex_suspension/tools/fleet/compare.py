@@ -15,8 +15,7 @@ An entry is flagged when ``|z_i| > Z_FLAG`` (3): it differs from the others beyo
 their uncertainty. Flagged entries leave the pool one at a time, the worst first, so one odd
 rover does not drag the pool towards itself and flag the others. With two entries only, a disagreement is reported for the pair: two
 values cannot say which one is the odd one out. A parameter without a finite sigma is shown but
-not used, and so are the parameters of a candidate with an identifiability warning or with a
-parameter at a bound (:func:`entry`).
+not used, and so are the parameters of a candidate with a parameter at a bound (:func:`entry`).
 
 Each task's as-built configuration is written after its report; if the configuration writer
 fails, the report stays and the failure is listed (``as_built_error``, exit code 1).
@@ -77,14 +76,15 @@ def _at_bound(v: dict) -> bool:
 
 def entry(rep: dict) -> dict:
     """What the fleet report uses of one ``report.json``. A candidate's parameters are left out
-    of the comparison (``comparable: false``) when the candidate carries an identifiability
-    warning or one of its parameters sits at a bound: its Jacobian sigma then says nothing
-    (a stiction peak at zero leaves its velocity scale undetermined, whatever sigma it gets)."""
+    of the comparison (``comparable: false``) when one of its parameters sits at a bound: the
+    Jacobian sigma then says nothing (a stiction peak at zero leaves its velocity scale
+    undetermined, whatever sigma it gets). Correlated or confounded parameters stay: their
+    sigma is the marginal one, correlation included."""
     params: dict[str, dict] = {}
     for c in rep["candidates"]:
         ps = {k: v for k, v in c["parameters"].items() if not v.get("per_event")}
         bound = [k for k, v in ps.items() if _at_bound(v)]
-        why = list(c.get("warnings") or []) + [f"{k} at a bound" for k in bound]
+        why = [w for w in c.get("warnings") or [] if "at its bound" in w] + [f"{k} at a bound" for k in bound]
         for k, v in ps.items():
             params[k] = {"value": v["value"], "sigma": v["sigma"], "unit": v.get("unit"), "null": v.get("null"),
                          "bounds": v.get("bounds"), "comparable": not why, "why_not": why}
@@ -165,8 +165,8 @@ def markdown(cmp: dict, failed: dict[str, str], no_config: dict[str, str] | None
     L = [f"# Fleet report{synth}", "",
          f"Each rover/corner's candidate parameters (fitted one candidate at a time on its own training "
          f"bags) against the pooled value of the others: z = (x - m) / sqrt(sigma^2 + sigma_m^2); "
-         f"flagged when |z| > {cmp['z_flag']:g}. Not compared: a candidate with an identifiability warning "
-         f"or a parameter at a bound (its sigma says nothing), and a parameter without a finite sigma.", ""]
+         f"flagged when |z| > {cmp['z_flag']:g}. Not compared: a candidate with a parameter at a bound "
+         f"(its sigma says nothing), and a parameter without a finite sigma.", ""]
     if cmp["flags"]:
         L += ["## Flagged", ""]
         for f in cmp["flags"]:
