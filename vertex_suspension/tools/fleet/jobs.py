@@ -75,17 +75,29 @@ def bag_names(paths: Sequence[str]) -> list[str]:
         depth += 1
 
 
+class NoUsableInput(ValueError):
+    """The bag holds nothing the estimator can use (the serial replay's exit 3)."""
+
+
 def replay_bag(bag: str, outdir: str, params: str | None = None, plots: bool = True, csv: bool = True) -> dict:
-    """Replay one bag alone into ``outdir`` (the serial command's files); a headline back."""
-    from ...ros.replay import cmd_replay
+    """Replay one bag alone into ``outdir`` (the serial command's files); a headline back.
+
+    A damaged bag replayed up to the damage is done, with ``complete: false`` and the reason;
+    a bag with no usable input fails (not retried); an output that could not be written fails
+    as an ``OSError`` (retried once)."""
+    from ...ros.replay import EXIT_FAILED, EXIT_NO_INPUT, cmd_replay
 
     final = Path(outdir)
     tmp = _fresh(final)
     with _partial(tmp):
         rc = cmd_replay([bag], str(tmp), params, progress=False, plots=plots, csv=csv)
+        if rc == EXIT_FAILED:       # a full or failing disk: a retry may find it writable
+            raise OSError(f"the replay's output could not be written (exit {rc})")
         s = json.loads((tmp / "summary.json").read_text())
+        bad = [b.get("error") for b in s.get("bags", []) if not b.get("complete", True)]
+        if rc == EXIT_NO_INPUT or s.get("no_usable_input"):
+            raise NoUsableInput("; ".join(str(x) for x in [s.get("no_usable_input"), *bad] if x))
     _commit(tmp, final)
-    bad = [b.get("error") for b in s.get("bags", []) if not b.get("complete", True)]
     return {"folder": final.name, "exit_code": rc, "complete": bool(s.get("complete")),
             "warning": "; ".join(str(e) for e in bad) or None, "synthetic": bool(s.get("synthetic")),
             "messages_read": s["messages"]["read"], "data_duration_s": s.get("data_duration_s"),
