@@ -181,7 +181,8 @@ def test_design_fleet_gives_the_serial_design(session, tmp_path):
 
 def test_manifest_gives_the_serial_reports_and_configurations_and_reports_a_bad_rover(session, tmp_path):
     bad_cfg = tmp_path / "bad.yaml"
-    bad_cfg.write_text((ROOT / "config" / "vertex.yaml").read_text().replace("swingarm_length:", "swingarm_length: -1 #", 1))
+    cfg = (ROOT / "config" / "vertex.yaml").read_text()
+    bad_cfg.write_text(cfg.replace("swingarm_length:", "swingarm_length: -1 #", 1))
     man = tmp_path / "fleet.yaml"
     man.write_text(f"""rovers:
   - name: rover_a

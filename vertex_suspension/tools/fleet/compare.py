@@ -13,7 +13,8 @@ the others are pooled (inverse-variance weighted mean m, sigma s_m) and
 
 An entry is flagged when ``|z_i| > Z_FLAG`` (3): it differs from the others beyond its and
 their uncertainty. Flagged entries leave the pool one at a time, the worst first, so one odd
-rover does not drag the pool towards itself and flag the others. With two entries only, a disagreement is reported for the pair: two
+rover does not drag the pool towards itself and flag the others. With two entries only, a
+disagreement is reported for the pair: two
 values cannot say which one is the odd one out. A parameter without a finite sigma is shown but
 not used, and so are the parameters of a candidate with a parameter at a bound (:func:`entry`).
 
@@ -24,7 +25,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any, Sequence
 

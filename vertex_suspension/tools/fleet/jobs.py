@@ -19,7 +19,7 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 from ...model.params import ConfigError
 from .runner import Task, run_tasks
@@ -163,7 +163,8 @@ def parse_levels(levels: str) -> tuple[float, float]:
     return lo, hi
 
 
-def blindtest_plan(trials: int, seed: int, effects: Sequence[str] | None = None) -> tuple[list[str], list[str], list[int]]:
+def blindtest_plan(trials: int, seed: int,
+                   effects: Sequence[str] | None = None) -> tuple[list[str], list[str], list[int]]:
     """The effects, the trials' labels and their seeds, drawn in the serial run's order
     (:func:`~vertex_suspension.diagnosis.blindtest.run`)."""
     import numpy as np

@@ -80,7 +80,8 @@ def load(path: str | Path) -> Manifest:
         raise ConfigError(f"manifest {path}: expected a mapping with 'rovers'")
     extra = set(raw) - TOP_KEYS
     if extra:
-        raise ConfigError(f"manifest {path}: unknown key(s) {', '.join(sorted(map(str, extra)))}; known: config, rovers")
+        raise ConfigError(f"manifest {path}: unknown key(s) {', '.join(sorted(map(str, extra)))}; "
+                          "known: config, rovers")
     base = path.resolve().parent
     default_cfg = raw.get("config")
     if default_cfg is not None:
