@@ -37,7 +37,8 @@ from vertex_suspension.tools.fleet.runner import RayExecutor  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 BAGS = ROOT / "bags"
-TIMING = {"wall_s", "real_time_factor", "generate_s", "diagnose_s", "median_diagnose_s", "timing_s", "seconds",
+TIMING = {"wall_s", "real_time_factor", "generate_s", "diagnose_s", "median_diagnose_s", "median_trial_s", "timing_s",
+          "seconds",
           "bag_bytes"}
 
 

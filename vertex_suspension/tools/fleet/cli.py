@@ -72,8 +72,9 @@ def _blindtest(old):
         tr, ho = (G.SMALL_TRAIN, G.SMALL_HOLDOUT) if a.small else (G.TRAIN, G.HOLDOUT)
 
         def go(ex):
+            inject = [x.strip() for x in (getattr(a, "inject", None) or "").split(",") if x.strip()] or None
             res = blindtest_fleet(p, a.trials, a.seed, a.out, ex, train=tr, hold=ho, levels=levels,
-                                  progress=not a.no_progress)
+                                  progress=not a.no_progress, combos=getattr(a, "combos", 1), inject=inject)
             keys = ("trials", "top1_accuracy", "median_holdout_reduction", "false_alarm_rate")
             print(json.dumps({k: res[k] for k in keys}))
             return 0 if not res["fleet"]["failed"] else 1

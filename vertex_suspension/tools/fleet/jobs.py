@@ -163,27 +163,13 @@ def parse_levels(levels: str) -> tuple[float, float]:
     return lo, hi
 
 
-def blindtest_plan(trials: int, seed: int,
-                   effects: Sequence[str] | None = None) -> tuple[list[str], list[str], list[int]]:
-    """The effects, the trials' labels and their seeds, drawn in the serial run's order
-    (:func:`~vertex_suspension.diagnosis.blindtest.run`)."""
-    import numpy as np
-
-    from ...diagnosis import blindtest
-    from ...sim import injected
-
-    rng = np.random.default_rng(seed)
-    effs = list(effects) if effects else list(injected.INJECTABLE)
-    sched = blindtest.schedule(trials, rng, effs)
-    seeds = [int(rng.integers(0, 2**31)) for _ in sched]
-    return effs, sched, seeds
-
-
 def blindtest_fleet(p, trials: int, seed: int, out: str | Path, executor, train=None, hold=None,
                     effects: Sequence[str] | None = None, levels: tuple[float, float] = (0.0, 1.0),
-                    progress: bool = True) -> dict:
-    """The blind test with one task per trial; ``blindtest.json`` / ``.md`` as the serial run
-    writes them (rewritten as trials finish), the fleet ``summary.json`` beside them."""
+                    progress: bool = True, combos: int = 1, inject: Sequence[str] | None = None) -> dict:
+    """The blind test with one task per trial (:func:`~vertex_suspension.diagnosis.blindtest.trial`),
+    the trials and their seeds drawn exactly as the serial :func:`~.blindtest.run` draws them;
+    ``blindtest.json`` / ``.md`` as the serial run writes them (rewritten as trials finish), the
+    fleet ``summary.json`` beside them."""
     import numpy as np
 
     from ...diagnosis import blindtest
@@ -193,22 +179,28 @@ def blindtest_fleet(p, trials: int, seed: int, out: str | Path, executor, train=
     hold = hold or G.HOLDOUT
     out = Path(out)
     check_out_dir(out)
-    effs, sched, seeds = blindtest_plan(trials, seed, effects)
+    rng = np.random.default_rng(seed)
+    effs = list(inject) if inject else blindtest.all_effects()
+    sched = blindtest.schedule(trials, rng, effs, combos)
+    settings = blindtest.default_settings(params=p, train=train, hold=hold, effects=effects, keep=False,
+                                          levels=tuple(levels))
+    seeds = [int(rng.integers(0, 2**31)) for _ in sched]
     width = max(3, len(str(len(sched))))
-    tasks = [Task(f"trial_{i:0{width}d}", blindtest.run_trial,
-                  (p, label, np.random.default_rng(s), train, hold, effects, False, tuple(levels)),
-                  inputs={"index": i, "label": label, "seed": s, "levels": list(levels), "train": repr(train),
-                          "hold": repr(hold), "effects": list(effects) if effects else None,
-                          "params": repr(p)})
-             for i, (label, s) in enumerate(zip(sched, seeds))]
+    tasks = [Task(f"trial_{i:0{width}d}", blindtest.trial, (spec, sd, settings),
+                  inputs={"index": i, "spec": list(spec) if not isinstance(spec, str) else spec, "seed": sd,
+                          "settings": repr(settings)})
+             for i, (spec, sd) in enumerate(zip(sched, seeds))]
     order = {t.key: i for i, t in enumerate(tasks)}
     done: dict[str, dict] = {}
+
+    def summary(results):
+        return {**blindtest.summarise(results, effs), "seed": seed, "combos": combos}
 
     def write(_t=None, rec=None) -> None:
         if rec is not None:
             done[_t.key] = rec["result"]
         results = [done[k] for k in sorted(done, key=order.__getitem__)]
-        blindtest._write(out, blindtest.summarise(results, effs), results)
+        blindtest._write(out, summary(results), results)
 
     doc = run_tasks(tasks, executor, out / SUMMARY, "blindtest", progress=progress, on_result=write,
                     extra={"trials": trials, "seed": seed, "synthetic_data": True}, desc="blind test (trials)")
@@ -218,7 +210,7 @@ def blindtest_fleet(p, trials: int, seed: int, out: str | Path, executor, train=
     write()
     _report(doc, out)
     results = [done[k] for k in sorted(done, key=order.__getitem__)]
-    return {**blindtest.summarise(results, effs), "results": results, "fleet": doc}
+    return {**summary(results), "results": results, "fleet": doc}
 
 
 # ---------------------------------------------------------------------------------------------
