@@ -31,7 +31,7 @@ from vertex_suspension.diagnosis import generate as G  # noqa: E402
 from vertex_suspension.diagnosis.cli import cmd_diagnose  # noqa: E402
 from vertex_suspension.model.params import load_config  # noqa: E402
 from vertex_suspension.ros.replay import cmd_replay  # noqa: E402
-from vertex_suspension.tools.design import cmd_design  # noqa: E402
+from vertex_suspension.tools.design.cli import cmd_design  # noqa: E402
 from vertex_suspension.tools.fleet.jobs import blindtest_fleet, cmd_replay_fleet  # noqa: E402
 from vertex_suspension.tools.fleet.runner import RayExecutor  # noqa: E402
 

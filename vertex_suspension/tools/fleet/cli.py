@@ -86,7 +86,7 @@ def _design(old):
     def handler(a):
         if not _fleet(a):
             return old(a)
-        from ...tools.design import _parse_weights
+        from ..design.cli import _parse_weights
         from .jobs import cmd_design_fleet
         return _run(a, lambda ex: cmd_design_fleet(a.config, a.out, a.corner, a.wheel_moment,
                                                    _parse_weights(a.weights), a.grid, ex))

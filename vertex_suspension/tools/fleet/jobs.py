@@ -219,7 +219,7 @@ def blindtest_fleet(p, trials: int, seed: int, out: str | Path, executor, train=
 def design_weight(config: str | None, corner: str, wheel_moment: str, weight: float, grid: str) -> dict:
     """``design.json`` of one weight (the serial command's search and summary)."""
     from ...model.params import load_config
-    from ...tools import design as D
+    from ..design import compute as D
 
     p = load_config(config).corner(corner)
     space = D.DesignSpace.small() if grid == "small" else D.DesignSpace()
@@ -248,7 +248,8 @@ def join_design(docs: Sequence[dict]) -> dict:
 def cmd_design_fleet(config: str | None, out: str, corner: str, wheel_moment: str,
                      weights: Sequence[float] | None, grid: str, executor, progress: bool = True) -> int:
     from ...model.params import load_config
-    from ...tools import design as D
+    from ..design import compute as D
+    from ..design.report import write_outputs
 
     load_config(config).corner(corner)              # a bad configuration fails here, once
     if wheel_moment not in D.WHEEL_MOMENTS:
@@ -262,7 +263,7 @@ def cmd_design_fleet(config: str | None, out: str, corner: str, wheel_moment: st
                           "grid": grid}) for w in ws]
     doc = run_tasks(tasks, executor, outdir / SUMMARY, "design", progress=progress, desc="design (weights)")
     if not doc["failed"]:
-        D.write_outputs(join_design([doc["tasks"][t.key]["result"] for t in tasks]), outdir)
+        write_outputs(join_design([doc["tasks"][t.key]["result"] for t in tasks]), outdir)
         print(f"wrote {outdir / 'design.json'}")
     _report(doc, outdir)
     return 0 if not doc["failed"] else 1
