@@ -8,32 +8,23 @@
 """
 from __future__ import annotations
 
-import statistics
-import time
 
 from vertex_suspension.tools.design import compute as design
 
 from vertex_suspension.tools.tune import compute as tune
 from vertex_suspension.model.params import load_config
 
-
-def _median_s(fn, repeats: int = 3) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+from _common import median_seconds  # noqa: E402
 
 
 def design_grid_s() -> float:
     p = load_config().corner("fr")
-    return _median_s(lambda: design.search(p, design.DesignSpace(), [2600.0], "conservative"))
+    return median_seconds(lambda: design.search(p, design.DesignSpace(), [2600.0], "conservative"))
 
 
 def tune_s() -> float:
     p = load_config().corner("fr")
-    return _median_s(lambda: tune.optimise(p, ["preload", "crossover", "k_upper", "k_lower"]))
+    return median_seconds(lambda: tune.optimise(p, ["preload", "crossover", "k_upper", "k_lower"]))
 
 
 BENCHMARKS = {"design_grid_s": design_grid_s, "tune_s": tune_s}

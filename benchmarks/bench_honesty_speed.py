@@ -16,25 +16,15 @@ from vertex_suspension.estimation.consider import ConsiderSettings
 from vertex_suspension.estimation.monitor import MonitorSettings
 from vertex_suspension.estimation.pipeline import PipelineSettings
 from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator, VehicleSettings
-from vertex_suspension.model.dynamics import CornerModel
 from vertex_suspension.model.params import load_config
-from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record
 
-NAMES = ["fr", "fl", "rr", "rl"]
+from _common import CORNERS as NAMES, impulse_recordings, push_tick  # noqa: E402
 _CACHE: dict = {}
 
 
 def _step(ve, recs, k, st):
     a = time.perf_counter()
-    tt = ve._t(st)
-    for c in NAMES:
-        r = recs[c]
-        pipe = ve.pipelines[c]
-        pipe.push_actuator(tt, r.actuator_d[k], r.actuator_velocity[k])
-        if r.load_cell_t is not None:
-            pipe.push_load_cell(tt, r.load_cell_force[k])
-        pipe.push_encoder(tt, r.encoder_theta[k])
-        ve._last_data[c]["encoder"] = ve._last_data[c]["actuator"] = st
+    push_tick(ve, recs, k, st)
     ve.frames(st)
     return time.perf_counter() - a
 
@@ -43,11 +33,7 @@ def _measure():
     if _CACHE:
         return _CACHE
     cfg = load_config()
-    recs = {}
-    for c in NAMES:
-        m = CornerModel(cfg.corner(c))
-        recs[c] = record(m, impulse_scenario(m, theta_deg=12.0, magnitude=3000.0, t0=5.0, t_end=20.0),
-                         SensorModel(glitches=False), seed=3)
+    recs = impulse_recordings(cfg, NAMES)
     honest = VehicleSettings(pipeline=PipelineSettings(monitor=MonitorSettings(), rest_prior_s=1.0),
                              consider=ConsiderSettings())
     ves = {"nominal": VehicleEstimator(cfg), "honest": VehicleEstimator(cfg, honest)}

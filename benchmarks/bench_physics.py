@@ -15,9 +15,6 @@ done once, outside the timings. The repeats are kept small: the machine is share
 from __future__ import annotations
 
 import functools
-import statistics
-import time
-from typing import Callable
 
 import numpy as np
 
@@ -25,6 +22,8 @@ from vertex_suspension.model import fast
 from vertex_suspension.model.dynamics import CornerModel, constant_actuator, impulse_torque
 from vertex_suspension.model.params import load_config
 from vertex_suspension.model.statics import equilibrium
+
+from _common import median_seconds  # noqa: E402
 
 CORNER = "fl"
 T_END = 10.0
@@ -34,15 +33,6 @@ IMPULSE = dict(magnitude=3000.0, duration=0.1, t0=0.2)   # N m, s, s
 REST_ANGLE_DEG = 15.0
 N_SWEEP = 1000
 N_BATCH = 256
-
-
-def _median_seconds(fn: Callable[[], object], repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 @functools.lru_cache(maxsize=None)
@@ -64,7 +54,7 @@ def impulse_10s_ms(repeats: int = 15) -> float:
     traj = fast.simulate_fast(p, th0, 0.0, T_END, DT_OUT, SUBSTEPS, actuator=act, torque=tau)
     if not np.degrees(np.ptp(traj.theta)) > 1.0:
         raise RuntimeError("impulse benchmark: the corner did not move; the run is not representative")
-    return 1e3 * _median_seconds(
+    return 1e3 * median_seconds(
         lambda: fast.simulate_fast(p, th0, 0.0, T_END, DT_OUT, SUBSTEPS, actuator=act, torque=tau), repeats)
 
 
@@ -73,7 +63,7 @@ def sweep_1000_ms(repeats: int = 25) -> float:
     lo, hi = p.rover.swingarm_range
     theta = np.linspace(lo, hi, N_SWEEP)
     fast.quasi_static_fast(p, theta[:4])                                                # warm-up / JIT
-    return 1e3 * _median_seconds(lambda: fast.quasi_static_fast(p, theta), repeats)
+    return 1e3 * median_seconds(lambda: fast.quasi_static_fast(p, theta), repeats)
 
 
 @functools.lru_cache(maxsize=None)
@@ -107,7 +97,7 @@ def batch_256_s(repeats: int = 3) -> float:
         raise RuntimeError(f"batch benchmark: runs {res.diverged.tolist()} stopped")
     if not np.ptp(res.trajectory.theta[-1]) > 0.0:
         raise RuntimeError("batch benchmark: all parameter sets gave the same run")
-    return _median_seconds(
+    return median_seconds(
         lambda: fast.simulate_batch(pvecs, th0, 0.0, T_END, DT_OUT, SUBSTEPS, actuator=act, torque=tau), repeats)
 
 

@@ -17,12 +17,10 @@ import time
 
 import numpy as np
 
-from vertex_suspension.model.dynamics import CornerModel
 from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator
 from vertex_suspension.model.params import load_config
-from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record
 
-NAMES = ["fr", "fl", "rr", "rl"]
+from _common import CORNERS as NAMES, impulse_recordings, push_tick  # noqa: E402
 _CACHE: dict = {}
 
 
@@ -30,11 +28,7 @@ def _measure():
     if _CACHE:
         return _CACHE
     cfg = load_config()
-    recs = {}
-    for c in NAMES:
-        m = CornerModel(cfg.corner(c))
-        recs[c] = record(m, impulse_scenario(m, theta_deg=12.0, magnitude=3000.0, t0=5.0, t_end=20.0),
-                         SensorModel(glitches=False), seed=3)
+    recs = impulse_recordings(cfg, NAMES)
     ve = VehicleEstimator(cfg)
     ticks, frames = [], []
     t0 = 1_700_000_000 * 10**9
@@ -42,14 +36,7 @@ def _measure():
     for k in range(n):
         st = t0 + int(round(recs["fr"].encoder_t[k] * 1e9))
         a = time.perf_counter()
-        for c in NAMES:
-            r = recs[c]
-            pipe = ve.pipelines[c]
-            tt = ve._t(st)
-            pipe.push_actuator(tt, r.actuator_d[k], r.actuator_velocity[k])
-            if r.load_cell_t is not None:
-                pipe.push_load_cell(tt, r.load_cell_force[k])
-            pipe.push_encoder(tt, r.encoder_theta[k])          # the pipelines mark their data fresh
+        push_tick(ve, recs, k, st)
         b = time.perf_counter()
         ve.frames(st)
         c2 = time.perf_counter()

@@ -11,17 +11,17 @@ import pytest
 from vertex_suspension.estimation.baseline import baseline, strong_baseline
 from vertex_suspension.estimation.pipeline import run_recording
 from vertex_suspension.model.dynamics import CornerModel
-from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record
+from vertex_suspension.sim.synthetic import record
+
+from vehicle_feed import offset_impulse_runs  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def runs(fl):
     model = CornerModel(fl)
     out = []
-    for i, (theta, mag) in enumerate(((5.0, 4000.0), (15.0, 5000.0), (25.0, 3000.0))):
-        sc = impulse_scenario(model, theta_deg=theta, magnitude=mag, duration=0.15, t0=1.0, t_end=4.0)
-        offset = float(np.random.default_rng(100 + i).normal(0.0, SensorModel().actuator_offset_sigma))
-        rec = record(model, sc, SensorModel(actuator_offset=offset), seed=10 + i)
+    for sc, sensors, offset, seed in offset_impulse_runs(model):
+        rec = record(model, sc, sensors, seed=seed)
         sb = strong_baseline(model, rec.encoder_t, rec.encoder_theta, rec.actuator_t, rec.actuator_d, rest=0.9)
         out.append((model, rec, offset, sb))
     return out

@@ -17,7 +17,9 @@ from vertex_suspension.model.dynamics import CornerModel
 from vertex_suspension.estimation.baseline import baseline
 from vertex_suspension.sim.consistency import monte_carlo
 from vertex_suspension.estimation.pipeline import run_recording
-from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record, sweep_scenario
+from vertex_suspension.sim.synthetic import SensorModel, record, sweep_scenario
+
+from vehicle_feed import offset_impulse_runs  # noqa: E402
 
 
 def _rmse(est, rec, q, window=None):
@@ -63,14 +65,11 @@ def test_slow_sweep_see_force_within_3_percent_of_range(config, corner):
 def impulses(fl):
     model = CornerModel(fl)
     out = []
-    for i, (theta, mag) in enumerate(((5.0, 4000.0), (15.0, 5000.0), (25.0, 3000.0))):
-        sc = impulse_scenario(model, theta_deg=theta, magnitude=mag, duration=0.15, t0=1.0, t_end=4.0)
-        # the drive's power-cycle offset, drawn from the sensor model's distribution (the same
-        # value in the glitched and the clean recording)
-        offset = float(np.random.default_rng(100 + i).normal(0.0, SensorModel().actuator_offset_sigma))
-        sensors = SensorModel(actuator_offset=offset)
-        rec = record(model, sc, sensors, seed=10 + i)
-        clean = record(model, sc, sensors.clean(), seed=10 + i)
+    # the drive's power-cycle offset, drawn from the sensor model's distribution (the same
+    # value in the glitched and the clean recording)
+    for sc, sensors, _, seed in offset_impulse_runs(model):
+        rec = record(model, sc, sensors, seed=seed)
+        clean = record(model, sc, sensors.clean(), seed=seed)
         out.append((model, rec, clean))
     return out
 

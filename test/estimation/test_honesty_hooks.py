@@ -17,8 +17,7 @@ from vertex_suspension.ros import node_params
 from vertex_suspension.sim.robustness import PERTURBATIONS
 from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record
 
-NAMES = ["fr", "fl", "rr", "rl"]
-T0 = 1_700_000_000 * 10**9
+from vehicle_feed import NAMES, feed  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -35,11 +34,7 @@ def recs(config):
 def _run(ve, recs):
     frames_at = []
     for k in range(recs["fr"].encoder_t.size):
-        st = T0 + int(round(recs["fr"].encoder_t[k] * 1e9))
-        ve.actuator(st, NAMES, [recs[c].actuator_d[k] for c in NAMES], [recs[c].actuator_velocity[k] for c in NAMES])
-        ve.load_cell("fr", st, recs["fr"].load_cell_force[k])
-        ve.imu(st, 0.0, 0.0, 0.0, 1.0)
-        frames_at.append((st, ve.swingarm(st, NAMES, [recs[c].encoder_theta[k] for c in NAMES])))
+        frames_at.append(feed(ve, recs, k))
     return frames_at
 
 

@@ -8,8 +8,7 @@ from vertex_suspension.model.dynamics import CornerModel
 from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator
 from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record
 
-NAMES = ["fr", "fl", "rr", "rl"]
-T0 = 1_700_000_000 * 10**9
+from vehicle_feed import NAMES, T0, feed  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -23,11 +22,7 @@ def recs(config):
 
 
 def _feed(ve, recs, k, t_shift=0):
-    st = T0 + int(round(recs["fr"].encoder_t[k] * 1e9)) + t_shift
-    ve.actuator(st, NAMES, [recs[c].actuator_d[k] for c in NAMES], [recs[c].actuator_velocity[k] for c in NAMES])
-    ve.load_cell("fr", st, recs["fr"].load_cell_force[k])
-    ve.imu(st, 0.0, 0.0, 0.0, 1.0)
-    return ve.swingarm(st, NAMES, [recs[c].encoder_theta[k] for c in NAMES])
+    return feed(ve, recs, k, t_shift)[1]
 
 
 def test_frames_every_message_with_every_corner(config, recs, backend):

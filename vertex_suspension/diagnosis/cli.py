@@ -90,16 +90,22 @@ def cmd_identify(bags: Sequence[str], out: str, holdout: Sequence[str] = (), con
     return 0
 
 
-def cmd_blindtest(trials: int, seed: int, out: str, config: str | None = None, small: bool = False,
-                  progress: bool = True, levels: str = "0,1", combos: int = 1, inject: str | None = None) -> int:
-    from . import blindtest
-    from . import generate as G
+def parse_levels(levels: str) -> tuple[float, float]:
+    """``--levels LO,HI``: the range the blind test draws effect magnitudes from."""
     try:
         lo, hi = (float(x) for x in levels.split(","))
     except ValueError:
         raise ConfigError(f"--levels must be two numbers LO,HI (got {levels!r})") from None
     if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi <= 1.0 and lo >= -3.0):
         raise ConfigError(f"--levels {levels}: need -3 <= LO <= HI <= 1")
+    return lo, hi
+
+
+def cmd_blindtest(trials: int, seed: int, out: str, config: str | None = None, small: bool = False,
+                  progress: bool = True, levels: str = "0,1", combos: int = 1, inject: str | None = None) -> int:
+    from . import blindtest
+    from . import generate as G
+    lo, hi = parse_levels(levels)
     known = blindtest.all_effects()
     pool = [x.strip() for x in inject.split(",") if x.strip()] if inject else known
     bad = [x for x in pool if x not in known]

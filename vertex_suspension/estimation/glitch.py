@@ -663,10 +663,14 @@ class StuckDetector:
         if self._value is None or x != self._value:
             self._value, self._since = x, t
             self._stuck = False
-        elif not self._stuck and t - self._since >= self.after:
+        elif not self._stuck and t - self._since >= self.after and self._holds():
             self._stuck = True
             self.episodes += 1
         self._t = t
+
+    def _holds(self) -> bool:
+        """A further condition for calling a held value stuck (none here)."""
+        return True
 
     @property
     def stuck_for(self) -> float:
@@ -684,20 +688,16 @@ def make_channel_guard(channel: str, **kw) -> CausalOutlierGate:
     return CausalOutlierGate(floor, **kw)
 
 
-class HeldWhileDriven:
+class HeldWhileDriven(StuckDetector):
     """The encoder is stuck when it repeats the same value for ``after`` seconds while the
     actuator (which drives the swingarm through the SEE) has moved by more than ``drive``
     metres: a corner at rest legitimately holds one encoder count for minutes."""
 
     def __init__(self, after: float = 0.5, drive: float = 0.002):
-        self.after, self.drive = float(after), float(drive)
-        self._value: float | None = None
-        self._since = 0.0
-        self._t = 0.0
+        super().__init__(after)
+        self.drive = float(drive)
         self._d0: float | None = None
         self._d: float | None = None
-        self.episodes = 0
-        self._stuck = False
 
     def push_actuator(self, t: float, d: float) -> None:
         self._d = d
@@ -706,14 +706,8 @@ class HeldWhileDriven:
 
     def push_encoder(self, t: float, theta: float) -> None:
         if self._value is None or theta != self._value:
-            self._value, self._since, self._d0 = theta, t, self._d
-            self._stuck = False
-        elif (not self._stuck and t - self._since >= self.after and self._d is not None and self._d0 is not None
-              and abs(self._d - self._d0) > self.drive):
-            self._stuck = True
-            self.episodes += 1
-        self._t = t
+            self._d0 = self._d
+        self.push(t, theta)
 
-    @property
-    def stuck_for(self) -> float:
-        return self._t - self._since if self._stuck else 0.0
+    def _holds(self) -> bool:
+        return self._d is not None and self._d0 is not None and abs(self._d - self._d0) > self.drive

@@ -63,7 +63,21 @@ def _clipped_chi2_moments(c: float) -> tuple[float, float]:
     return float(m1), float(math.sqrt(max(m2 - m1 * m1, 1e-12)))
 
 
-class InnovationMonitor:
+class _Levelled:
+    """``status`` (OK, WARN, ERROR) and ``consistent`` of an object with a ``level``."""
+
+    level: int
+
+    @property
+    def status(self) -> str:
+        return LEVELS[self.level]
+
+    @property
+    def consistent(self) -> bool:
+        return self.level != ERROR
+
+
+class InnovationMonitor(_Levelled):
     """One corner's monitor. Feed :meth:`push` with each encoder update's normalised
     innovation (nan where none), read :attr:`level`, :attr:`z_nis`, :attr:`z_white`."""
 
@@ -87,14 +101,6 @@ class InnovationMonitor:
         self.alarms = 0          #: transitions into ERROR
         self.first_alarm = math.nan
         self.t = math.nan
-
-    @property
-    def status(self) -> str:
-        return LEVELS[self.level]
-
-    @property
-    def consistent(self) -> bool:
-        return self.level != ERROR
 
     def push(self, e: float, skip: bool = False, t: float = math.nan) -> None:
         """One update: ``e`` = innovation / sqrt(S) (a gated sample: +sqrt(NIS), it is
@@ -141,7 +147,7 @@ class InnovationMonitor:
             self.level = WARN if z > s.warn_z else OK
 
 
-class CornerMonitor:
+class CornerMonitor(_Levelled):
     """The monitors of one corner: the encoder's and the load cell's innovations."""
 
     STREAMS = ("encoder", "load_cell")
@@ -171,14 +177,6 @@ class CornerMonitor:
     @property
     def level(self) -> int:
         return max(m.level for m in self.streams.values())
-
-    @property
-    def status(self) -> str:
-        return LEVELS[self.level]
-
-    @property
-    def consistent(self) -> bool:
-        return self.level != ERROR
 
     @property
     def alarms(self) -> int:

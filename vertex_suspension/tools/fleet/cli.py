@@ -66,7 +66,8 @@ def _blindtest(old):
 
         from ...diagnosis import generate as G
         from ...model.params import load_config
-        from .jobs import blindtest_fleet, parse_levels
+        from ...diagnosis.cli import parse_levels
+        from .jobs import blindtest_fleet
         levels = parse_levels(a.levels)
         p = load_config(a.config).corner("fr")
         tr, ho = (G.SMALL_TRAIN, G.SMALL_HOLDOUT) if a.small else (G.TRAIN, G.HOLDOUT)

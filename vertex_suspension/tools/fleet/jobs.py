@@ -152,17 +152,6 @@ def _report(doc: dict, outdir: Path, incomplete: dict | None = None) -> None:
 # ---------------------------------------------------------------------------------------------
 # blindtest: one task per trial
 # ---------------------------------------------------------------------------------------------
-def parse_levels(levels: str) -> tuple[float, float]:
-    import numpy as np
-    try:
-        lo, hi = (float(x) for x in levels.split(","))
-    except ValueError:
-        raise ConfigError(f"--levels must be two numbers LO,HI (got {levels!r})") from None
-    if not (np.isfinite(lo) and np.isfinite(hi) and lo <= hi <= 1.0 and lo >= -3.0):
-        raise ConfigError(f"--levels {levels}: need -3 <= LO <= HI <= 1")
-    return lo, hi
-
-
 def blindtest_fleet(p, trials: int, seed: int, out: str | Path, executor, train=None, hold=None,
                     effects: Sequence[str] | None = None, levels: tuple[float, float] = (0.0, 1.0),
                     progress: bool = True, combos: int = 1, inject: Sequence[str] | None = None) -> dict:
