@@ -229,9 +229,8 @@ class CasterBar(Injected):
         z = self._stretch(length - self.rest)
         return -g * self.m_load * self.low * np.sin(theta + kappa) + self.bar_stiffness * z * dl
 
-    def ows_angle(self, theta: Array) -> Array:
-        """The OWS angle in the swingarm frame at each swingarm angle (bisection on the balance)."""
-        theta = np.asarray(theta, float)
+    def _bisect(self, theta: Array) -> Array:
+        """The OWS angle by bisection on the balance (bracket +-0.3 rad about the assembly pose)."""
         lo = np.full_like(theta, self.kappa - 0.3)
         hi = np.full_like(theta, self.kappa + 0.3)
         f_lo = self._balance(lo, theta)
@@ -241,6 +240,30 @@ class CasterBar(Injected):
             left = np.sign(f_mid) == np.sign(f_lo)
             lo, f_lo, hi = np.where(left, mid, lo), np.where(left, f_mid, f_lo), np.where(left, hi, mid)
         return 0.5 * (lo + hi)
+
+    #: the swingarm angles of the start table [rad] (beyond any travel), and its size
+    TABLE_RANGE, TABLE_POINTS = (-0.6, 1.4), 20001
+
+    def ows_angle(self, theta: Array) -> Array:
+        """The OWS angle in the swingarm frame at each swingarm angle, where the weight's torque
+        about the bolt balances the bar. Newton steps on the balance from a table of bisection
+        solutions (made once); any angle where they do not converge, or outside the table, is
+        solved by bisection, so the result is the bisection's to within the Newton tolerance."""
+        theta = np.asarray(theta, float)
+        if not hasattr(self, "_table"):
+            self._grid = np.linspace(*self.TABLE_RANGE, self.TABLE_POINTS)
+            self._table = self._bisect(self._grid)
+            self._tol = 1e-10 * self.p.rover.g * self.m_load * self.low
+        kappa = np.interp(theta, self._grid, self._table)
+        h = 1e-7
+        for _ in range(4):
+            f = self._balance(kappa, theta)
+            df = (self._balance(kappa + h, theta) - self._balance(kappa - h, theta)) / (2 * h)
+            kappa = kappa - np.where(df > 0.0, f / np.where(df > 0.0, df, 1.0), 0.0)
+        bad = ~(np.abs(self._balance(kappa, theta)) <= self._tol) | (theta < self._grid[0]) | (theta > self._grid[-1])
+        if np.any(bad):
+            kappa = np.where(bad, self._bisect(np.where(bad, theta, self.kappa)), kappa)
+        return kappa
 
     def wheel_point(self, theta: Array) -> tuple[Array, Array]:
         """Wheel centre in the swingarm frame at each swingarm angle [m]."""
