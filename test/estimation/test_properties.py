@@ -9,6 +9,7 @@ Each example starts from a short SYNTHETIC recording of the corner model (so the
 initialised), then the drawn messages."""
 from __future__ import annotations
 
+import inspect
 import math
 from unittest import mock
 
@@ -74,8 +75,15 @@ def _check_frames(ve: VehicleEstimator, frames) -> None:
 def _spans():
     seen = []
     patches = []
-    for name, span in (("nowcast_corner", lambda a: a[7] - a[6]), ("step_corner", lambda a: a[8]),
-                       ("predict_corner", lambda a: a[8])):
+    def arg(name: str, param: str) -> int:
+        """The position of a kernel's argument, read from its signature (not hard-coded)."""
+        fn = getattr(fastukf, name)
+        return list(inspect.signature(getattr(fn, "py_func", fn)).parameters).index(param)
+
+    t0_n, t_n = arg("nowcast_corner", "t0"), arg("nowcast_corner", "t")
+    dt_s, dt_p = arg("step_corner", "dt"), arg("predict_corner", "dt")
+    for name, span in (("nowcast_corner", lambda a: a[t_n] - a[t0_n]), ("step_corner", lambda a: a[dt_s]),
+                       ("predict_corner", lambda a: a[dt_p])):
         fn = getattr(fastukf, name)
 
         def f(*a, fn=fn, span=span):
