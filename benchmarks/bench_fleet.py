@@ -4,13 +4,16 @@ cores free and read the figures as what one run measured).
 * ``replay_fleet_speedup_2w``: 8 bags (SYNTHETIC, ``simulate slope --seed 1..8``, 120 s each,
   written once into a temporary folder), one task per bag: in-process one after the other,
   against 2 Ray workers. The Ray session is started before the clock (its start is
-  ``ray_start_s``); the workers are fresh processes, their start-up is inside the clock.
+  ``ray_start_s``), with the two worker processes Ray starts with it; their first task imports
+  the package and loads the compiled kernels inside the clock (the serial side runs in this
+  process, whose kernels are loaded already).
 * ``blindtest_speedup_2w``: 8 blind-test trials (seed 2026, the short protocol ``--small``:
-  ``SMALL_TRAIN`` / ``SMALL_HOLDOUT``), serial ``blindtest.run`` against 2 Ray workers.
+  ``SMALL_TRAIN`` / ``SMALL_HOLDOUT``), serial ``blindtest.run`` against the same 2 Ray
+  workers.
 * ``ray_overhead_s``: one bag (``bags/impulse_00``) through ``replay --workers 2`` (Ray start,
   the task, shutdown: the whole command) minus the same bag replayed in-process.
-  ``ray_overhead_session_s``: the same on a running session (task submission and a fresh
-  worker's start-up only).
+  ``ray_overhead_session_s``: the same on a running session, in a worker started for the task
+  (its own runtime environment): submission, the worker's start-up and its imports.
 * ``worker_peak_rss_mb``: the largest peak resident memory of a worker over these runs.
 
 Each figure is one measurement (the runs take minutes), not a median.
@@ -103,7 +106,7 @@ def _run() -> None:
         cmd_replay_fleet(bags, str(tmp / "replay_serial"), None, InProcess(), progress=False)
         replay_serial = time.perf_counter() - t
         t = time.perf_counter()
-        cmd_replay_fleet(bags, str(tmp / "replay_ray"), None, RayExecutor(workers=2, env={"BENCH": "replay"}),
+        cmd_replay_fleet(bags, str(tmp / "replay_ray"), None, RayExecutor(workers=2),
                          progress=False)
         replay_ray = time.perf_counter() - t
         doc = json.loads((tmp / "replay_ray" / "summary.json").read_text())
@@ -116,7 +119,7 @@ def _run() -> None:
         blindtest.run(p, N_TRIALS, SEED, tmp / "bt_serial", progress=False, **kw)
         bt_serial = time.perf_counter() - t
         t = time.perf_counter()
-        res = blindtest_fleet(p, N_TRIALS, SEED, tmp / "bt_ray", RayExecutor(workers=2, env={"BENCH": "bt"}),
+        res = blindtest_fleet(p, N_TRIALS, SEED, tmp / "bt_ray", RayExecutor(workers=2),
                               progress=False, **kw)
         bt_ray = time.perf_counter() - t
         rss += [r["peak_rss_mb"] for r in res["fleet"]["tasks"].values() if r.get("peak_rss_mb")]

@@ -21,9 +21,14 @@ exception into a reported failure. What the runner does with the outcomes is the
   interrupted run is resumed without redoing finished work.
 * **Progress.** One tqdm bar over the tasks; per-task wall time in the summary.
 
-The compiled-kernel (numba) cache is shared by the workers: every Ray task runs with the same
-``NUMBA_CACHE_DIR`` (:func:`numba_cache_dir`), passed in the task's runtime environment, so a
-kernel compiled once is loaded from the cache by every later worker.
+The compiled-kernel (numba) cache is shared by the workers. A local Ray (``--workers N``) is
+started from this process, so its workers inherit this process's environment and use the same
+cache as the serial commands and the set-up's warm-up (numba's cache beside the modules, or
+``NUMBA_CACHE_DIR`` when set): a kernel compiled once, by the set-up or by any run, is loaded by
+every later worker. No per-task runtime environment is needed then, so the tasks run on the
+workers Ray starts with the session instead of waiting for new ones. On a cluster joined with
+``--ray`` the driver's ``NUMBA_CACHE_DIR`` (when set) is passed to every task in its runtime
+environment (a folder every node can write); without it each node uses its own cache.
 """
 from __future__ import annotations
 
@@ -155,13 +160,12 @@ class InProcess:
         pass
 
 
-def numba_cache_dir() -> str:
-    """The compiled-kernel cache the workers share: ``NUMBA_CACHE_DIR`` of this process when
-    set (on a cluster, a directory every node can write), else a per-user cache directory."""
-    d = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
-        "vertex_suspension", "numba")
-    return os.path.abspath(d)
+def numba_cache_dir() -> str | None:
+    """The compiled-kernel cache the processes of this machine share: ``NUMBA_CACHE_DIR`` when
+    set, else ``None`` (numba's own cache beside the modules, or its per-user fallback where
+    the package folder is read-only)."""
+    d = os.environ.get("NUMBA_CACHE_DIR")
+    return os.path.abspath(d) if d else None
 
 
 class RayExecutor:
@@ -184,9 +188,14 @@ class RayExecutor:
             raise FleetError("--workers/--ray need Ray: pip install ray==2.60.0") from exc
         self.ray = ray
         self.cache_dir = cache_dir or numba_cache_dir()
-        with contextlib.suppress(OSError):
-            os.makedirs(self.cache_dir, exist_ok=True)
-        self.env = {"NUMBA_CACHE_DIR": self.cache_dir, **(env or {})}
+        if self.cache_dir:
+            with contextlib.suppress(OSError):
+                os.makedirs(self.cache_dir, exist_ok=True)
+        # what the tasks must see beyond what the workers inherit: a local session's workers
+        # inherit this process's environment (its cache included); a joined cluster's do not
+        self.env = dict(env or {})
+        if self.cache_dir and (address or cache_dir):
+            self.env.setdefault("NUMBA_CACHE_DIR", self.cache_dir)
         self.address = address
         self.started = False
         if not ray.is_initialized():
@@ -202,13 +211,16 @@ class RayExecutor:
             self.started = True
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = int(workers) if workers and not address else cpus
-        self._remote = ray.remote(execute).options(num_cpus=1, max_retries=0,
-                                                   runtime_env={"env_vars": dict(self.env)})
+        opts = {"runtime_env": {"env_vars": dict(self.env)}} if self.env else {}
+        # without a runtime environment of their own the tasks go to the workers started with
+        # the session; with one (a joined cluster's cache folder, extra variables) Ray starts
+        # workers for it on first use
+        self._remote = ray.remote(execute).options(num_cpus=1, max_retries=0, **opts)
 
     def describe(self) -> dict:
         return {"kind": self.kind, "workers": self.workers, "address": self.address,
                 "cluster_cpus": int(self.ray.cluster_resources().get("CPU", 0)),
-                "numba_cache_dir": self.cache_dir}
+                "numba_cache_dir": self.cache_dir or "numba's default (beside the modules)"}
 
     def run(self, tasks: Sequence[Task], pid_dir: str | None):
         ray = self.ray
