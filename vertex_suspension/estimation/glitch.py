@@ -598,24 +598,41 @@ class CausalOutlierGate:
         self._acc: Deque[tuple[float, float]] = deque(maxlen=3)
         self._resid: Deque[float] = deque(maxlen=history)
         self._run: list[tuple[float, float]] = []
+        self._thr: float | None = None       #: the threshold, until a residual is added
         self.n_rejected = 0
         self.n_rebased = 0
 
     def threshold(self) -> float:
-        if len(self._resid) >= 5:
-            return max(self.k * 1.4826 * float(np.median(np.abs(np.asarray(self._resid)))), self.floor)
-        return 3.0 * self.floor
+        # the median of the |accepted residuals|, recomputed only when one was added: sorting
+        # 50 floats in Python costs a few microseconds, numpy's median a hundred
+        if self._thr is None:
+            n = len(self._resid)
+            if n >= 5:
+                a = sorted(abs(r) for r in self._resid)
+                med = a[n // 2] if n % 2 else 0.5 * (a[n // 2 - 1] + a[n // 2])
+                self._thr = max(self.k * 1.4826 * med, self.floor)
+            else:
+                self._thr = 3.0 * self.floor
+        return self._thr
 
     def _predict(self, t: float) -> float | None:
         acc = [s for s in self._acc if t - s[0] <= self.max_gap * len(self._acc)]
         if not acc:
             return None
+        t_last, x_last = acc[-1]
         if len(acc) == 1:
-            return acc[-1][1]
-        ts = np.array([s[0] for s in acc])
-        xs = np.array([s[1] for s in acc])
-        slope, icpt = np.polyfit(ts - ts[-1], xs, 1)
-        return float(icpt + slope * (t - ts[-1]))
+            return x_last
+        # the least-squares line through the (two or three) samples, in closed form, with the
+        # time measured from the last sample
+        n = len(acc)
+        us = [s[0] - t_last for s in acc]
+        mu = sum(us) / n
+        mx = sum(s[1] for s in acc) / n
+        suu = sum((u - mu) ** 2 for u in us)
+        if suu <= 0.0:                      # the same stamp twice: no slope to fit
+            return mx
+        slope = sum((u - mu) * (s[1] - mx) for u, s in zip(us, acc)) / suu
+        return float(mx + slope * (t - t_last - mu))
 
     def accept(self, t: float, x: float) -> bool:
         """True: use the sample; False: an outlier (counted)."""
@@ -630,6 +647,7 @@ class CausalOutlierGate:
         if abs(r) <= thr:
             self._acc.append((t, x))
             self._resid.append(r)
+            self._thr = None
             self._run.clear()
             return True
         self.n_rejected += 1
