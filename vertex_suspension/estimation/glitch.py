@@ -598,17 +598,18 @@ class CausalOutlierGate:
         self._acc: Deque[tuple[float, float]] = deque(maxlen=3)
         self._resid: Deque[float] = deque(maxlen=history)
         self._run: list[tuple[float, float]] = []
+        self._sorted: list[float] = []       #: the |residuals| of ``_resid``, sorted
         self._thr: float | None = None       #: the threshold, until a residual is added
         self.n_rejected = 0
         self.n_rebased = 0
 
     def threshold(self) -> float:
-        # the median of the |accepted residuals|, recomputed only when one was added: sorting
-        # 50 floats in Python costs a few microseconds, numpy's median a hundred
+        # the median of the |accepted residuals| from their sorted copy, recomputed only when
+        # one was added (numpy's median of 50 values costs a hundred microseconds)
         if self._thr is None:
             n = len(self._resid)
             if n >= 5:
-                a = sorted(abs(r) for r in self._resid)
+                a = self._sorted
                 med = a[n // 2] if n % 2 else 0.5 * (a[n // 2 - 1] + a[n // 2])
                 self._thr = max(self.k * 1.4826 * med, self.floor)
             else:
@@ -646,7 +647,12 @@ class CausalOutlierGate:
         thr = self.threshold()
         if abs(r) <= thr:
             self._acc.append((t, x))
-            self._resid.append(r)
+            res, srt = self._resid, self._sorted
+            if res.maxlen:
+                if len(res) == res.maxlen:
+                    del srt[bisect.bisect_left(srt, abs(res[0]))]
+                res.append(r)
+                bisect.insort(srt, abs(r))
             self._thr = None
             self._run.clear()
             return True
