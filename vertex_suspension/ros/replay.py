@@ -62,7 +62,10 @@ class Series:
         # convert the whole row first: a bad entry raises before any column grows
         st = int(stamp)
         v, s = array("d", values), array("d", sigmas)
-        ok = array("b", valid if type(valid) is list and all(type(b) is bool for b in valid) else map(bool, valid))
+        try:
+            ok = array("b", valid)               # a list of bools (any int reads as its truth)
+        except (TypeError, OverflowError):
+            ok = array("b", map(bool, valid))    # numpy bools, other truthy objects
         self.stamps.append(st)
         self.values.extend(v)
         self.sigmas.extend(s)
