@@ -4,9 +4,11 @@ cores free and read the figures as what one run measured).
 * ``replay_fleet_speedup_2w``: 8 bags (SYNTHETIC, ``simulate slope --seed 1..8``, 120 s each,
   written once into a temporary folder), one task per bag: in-process one after the other,
   against 2 Ray workers. The Ray session is started before the clock (its start is
-  ``ray_start_s``), with the two worker processes Ray starts with it; their first task imports
-  the package and loads the compiled kernels inside the clock (the serial side runs in this
-  process, whose kernels are loaded already).
+  ``ray_start_s``), with the two worker processes Ray starts with it. The figure is the
+  throughput on warm workers (a second run on the same workers: their imports and kernels
+  loaded, as in this process on the serial side); ``replay_fleet_speedup_2w_cold_workers`` is
+  the first run, whose tasks also import the package and load the kernels inside the clock. The
+  fixed costs of a command are ``ray_overhead_s``.
 * ``blindtest_speedup_2w``: 8 blind-test trials (seed 2026, the short protocol ``--small``:
   ``SMALL_TRAIN`` / ``SMALL_HOLDOUT``), serial ``blindtest.run`` against the same 2 Ray
   workers.
@@ -101,13 +103,17 @@ def _run() -> None:
                          progress=False)
         ray_one_session = time.perf_counter() - t
 
-        # 8 bags
+        # 8 bags. Cold: the session's two workers' first tasks import the package and load the
+        # kernels inside the clock (this process has them loaded already).
         t = time.perf_counter()
         cmd_replay_fleet(bags, str(tmp / "replay_serial"), None, InProcess(), progress=False)
         replay_serial = time.perf_counter() - t
         t = time.perf_counter()
-        cmd_replay_fleet(bags, str(tmp / "replay_ray"), None, RayExecutor(workers=2),
-                         progress=False)
+        cmd_replay_fleet(bags, str(tmp / "replay_ray_cold"), None, RayExecutor(workers=2), progress=False)
+        replay_ray_cold = time.perf_counter() - t
+        # warm: the same workers again (imports done, as in this process): the throughput
+        t = time.perf_counter()
+        cmd_replay_fleet(bags, str(tmp / "replay_ray"), None, RayExecutor(workers=2), progress=False)
         replay_ray = time.perf_counter() - t
         doc = json.loads((tmp / "replay_ray" / "summary.json").read_text())
         rss += [r["peak_rss_mb"] for r in doc["tasks"].values() if r.get("peak_rss_mb")]
@@ -128,6 +134,7 @@ def _run() -> None:
         ray.shutdown()
         _MEMO.update({
             "replay_fleet_speedup_2w": replay_serial / replay_ray,
+            "replay_fleet_speedup_2w_cold_workers": replay_serial / replay_ray_cold,
             "replay_fleet_serial_s": replay_serial, "replay_fleet_ray_s": replay_ray,
             "blindtest_speedup_2w": bt_serial / bt_ray,
             "blindtest_serial_s": bt_serial, "blindtest_ray_s": bt_ray,
@@ -147,8 +154,9 @@ def _fig(name: str):
     return lambda: _measure()[name]
 
 
-BENCHMARKS = {k: _fig(k) for k in ("replay_fleet_speedup_2w", "blindtest_speedup_2w", "ray_overhead_s",
-                                   "ray_overhead_session_s", "ray_start_s", "worker_peak_rss_mb")}
+BENCHMARKS = {k: _fig(k) for k in ("replay_fleet_speedup_2w", "replay_fleet_speedup_2w_cold_workers",
+                                   "blindtest_speedup_2w", "ray_overhead_s", "ray_overhead_session_s",
+                                   "ray_start_s", "worker_peak_rss_mb")}
 
 
 if __name__ == "__main__":
