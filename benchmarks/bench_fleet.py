@@ -14,6 +14,8 @@ cores free and read the figures as what one run measured).
   workers.
 * ``ray_overhead_s``: one bag (``bags/impulse_00``) through ``replay --workers 2`` (Ray start,
   the task, shutdown: the whole command) minus the same bag replayed in-process.
+  ``ray_overhead_cluster_s``: the whole command joining a running cluster (``--ray ADDRESS``,
+  the bench's session standing in for ``ray start --head``) minus the in-process command.
   ``ray_overhead_session_s``: the same on a running session, in a worker started for the task
   (its own runtime environment): submission, the worker's start-up and its imports.
 * ``worker_peak_rss_mb``: the largest peak resident memory of a worker over these runs.
@@ -102,6 +104,12 @@ def _run() -> None:
         cmd_replay_fleet([one], str(tmp / "one_session"), None, RayExecutor(workers=2, env={"BENCH": "one"}),
                          progress=False)
         ray_one_session = time.perf_counter() - t
+        # the whole command joining this running session as a cluster (``--ray ADDRESS``)
+        addr = ray.get_runtime_context().gcs_address
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "vertex_suspension", "replay", one, "--out", str(tmp / "one_joined"),
+                        "--ray", addr, "--no-progress"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+        ray_one_joined_cmd = time.perf_counter() - t
 
         # 8 bags. Cold: the session's two workers' first tasks import the package and load the
         # kernels inside the clock (this process has them loaded already).
@@ -141,6 +149,7 @@ def _run() -> None:
             "blindtest_same_confusion": float(same),
             "ray_overhead_s": ray_one_cmd - serial_one_cmd,
             "ray_overhead_session_s": ray_one_session - serial_one,
+            "ray_overhead_cluster_s": ray_one_joined_cmd - serial_one_cmd,
             "ray_start_s": ray_start,
             "worker_peak_rss_mb": max(rss) if rss else float("nan"),
         })
@@ -155,8 +164,8 @@ def _fig(name: str):
 
 
 BENCHMARKS = {k: _fig(k) for k in ("replay_fleet_speedup_2w", "replay_fleet_speedup_2w_cold_workers",
-                                   "blindtest_speedup_2w", "ray_overhead_s", "ray_overhead_session_s",
-                                   "ray_start_s", "worker_peak_rss_mb")}
+                                   "blindtest_speedup_2w", "ray_overhead_s", "ray_overhead_cluster_s",
+                                   "ray_overhead_session_s", "ray_start_s", "worker_peak_rss_mb")}
 
 
 if __name__ == "__main__":
