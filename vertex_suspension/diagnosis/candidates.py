@@ -481,3 +481,9 @@ SENSOR_CANDIDATES: dict[str, type[ForceElement]] = {
     "time_skew": TimeSkew,
 }
 CANDIDATES.update(SENSOR_CANDIDATES)
+
+# stiction with memory (a stateful candidate, :mod:`.memory`) replaces the memoryless
+# StictionHold in the library; StictionHold stays importable for comparison
+from .memory import LuGreStiction  # noqa: E402  (needs Candidate, defined above)
+
+CANDIDATES["stiction"] = LuGreStiction

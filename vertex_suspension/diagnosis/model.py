@@ -37,6 +37,12 @@ FORCE_FLOOR = 1.5 * 4.4482216152605      # N
 ANGLE_FLOOR = float(np.radians(0.01))    # rad
 
 
+def stateful(elements) -> list:
+    """The elements that carry a state the evaluator advances in time order (``stateful =
+    True``: ``reset(shape)``, ``advance(d_theta, theta_dot)``; :mod:`.memory`)."""
+    return [e for e in elements if getattr(e, "stateful", False)]
+
+
 @dataclass
 class Spec:
     """One candidate: its class and parameter declarations."""
@@ -163,7 +169,10 @@ def member_force(model: CornerModel, k, n_extra: int) -> np.ndarray:
 def rk4(model: CornerModel, inputs: Inputs, theta0: np.ndarray, t_end: float, dt_out: float,
         substeps: int) -> tuple[np.ndarray, np.ndarray]:
     """The reference RK4 of :func:`vertex_suspension.model.dynamics.simulate` for a batch, returning
-    only theta; a member that diverges becomes NaN instead of stopping the whole batch."""
+    only theta; a member that diverges becomes NaN instead of stopping the whole batch.
+    Stateful candidates (:mod:`.memory`) are advanced after every step, in time order, with
+    the step's change of angle and its end rate (their torque is held over the step)."""
+    mem = stateful(model.elements)
     n_out = int(round(t_end / dt_out)) + 1
     h = dt_out / substeps
     th = np.array(theta0, float)
@@ -182,7 +191,10 @@ def rk4(model: CornerModel, inputs: Inputs, theta0: np.ndarray, t_end: float, dt
                 break
             t = t_arr[i]
             for j in range(substeps):
-                th, om = rk4_step(f, t + j * h, h, th, om)
+                th1, om = rk4_step(f, t + j * h, h, th, om)
+                for e in mem:
+                    e.advance(th1 - th, om)
+                th = th1
             bad = ~np.isfinite(th) | (np.abs(th) > 3.0)
             if bad.any():
                 th = np.where(bad, np.nan, th)
@@ -388,6 +400,13 @@ class Evaluator:
                 th, om = e.force_sample_angle(th, om)
             for e in sensors:                     # measured -> true angle
                 th, om = e.true_angle(th, om)
+            for e in stateful(forces):            # memory: advanced block by block in time order
+                e.reset((P, 1))
+                zs = [e.z]
+                for i in range(1, s.n):
+                    e.advance(th[:, i:i + 1] - th[:, i - 1:i], om[:, i:i + 1])
+                    zs.append(e.z)
+                e.z = np.concatenate(zs, axis=1)
             phi = np.broadcast_to(pre["phi"], (P, s.n)).copy()
             if elems:
                 phi = self._newton_phi(model, th, om, phi, acc=np.broadcast_to(pre["acc"], (P, s.n)),
