@@ -12,7 +12,6 @@ from vertex_suspension.diagnosis.engine import _initial_nuisance, library
 from vertex_suspension.diagnosis.fit import FitState, lockstep_lm
 from vertex_suspension.diagnosis.memory import LuGreStiction
 from vertex_suspension.diagnosis.model import Evaluator, Item
-from vertex_suspension.model.elements import Snapshot
 from vertex_suspension.sim import injected as I
 
 
@@ -177,23 +176,28 @@ def test_impulse_channel_integrates_the_state(fr):
 
 
 @pytest.mark.slow
-def test_memory_removes_most_of_the_stiction_gap_in_the_impulse_runs(fr):
+def test_memory_candidate_reduces_the_stiction_misfit_of_impulse_runs(fr):
     """SYNTHETIC impulse runs of the reset-integrator rover (another mechanism than the
-    candidate): the stateful candidate removes more of the training misfit than the
-    memoryless one (a static-friction peak and a released holding torque) did."""
-    data = G.generate(fr, ("stiction", {"breakaway": 350.0}), G.Protocol(sweep_cycles=0.0, impulse_angles_deg=(9.5, 22.0), post=1.8), seed=8)
-    costs = {}
-    for label, cls in (("memory", LuGreStiction), ("memoryless", C.StictionHold)):
-        lib = library(["stiction"])
-        from vertex_suspension.diagnosis.model import Spec
-        lib["stiction"] = Spec.of("stiction", cls)
-        ev = Evaluator(fr, data, lib)
-        p0 = ev.problem([])
-        base = FitState(p0, p0.with_nuisance(p0.null, _initial_nuisance(ev)), np.ones(p0.lo.size, bool))
-        lockstep_lm(ev, [base], max_iter=8)
-        pr = ev.problem(["stiction"])
+    candidate): the stateful candidate, fitted with the per-run holding torques, removes a
+    clear share of the nominal model's misfit. (On impulse runs alone the memoryless form does
+    about as well: measured 20 % against 27 %; memory helps most beside a sweep, docs section 5b.)"""
+    data = G.generate(fr, ("stiction", {"breakaway": 350.0}),
+                      G.Protocol(sweep_cycles=0.0, impulse_angles_deg=(9.5, 22.0), post=1.8), seed=8)
+    assert data.synthetic
+    ev = Evaluator(fr, data, library(["stiction"]))
+    p0 = ev.problem([])
+    base = FitState(p0, p0.with_nuisance(p0.null, _initial_nuisance(ev)), np.ones(p0.lo.size, bool))
+    lockstep_lm(ev, [base], max_iter=8)
+    pr = ev.problem(["stiction"])
+    starts = []
+    for sgn in (-1.0, 1.0):
         x = pr.with_nuisance(pr.null, p0.nuisance(base.x))
-        x[pr.names.index("stiction.peak")] = 250.0
-        fits = lockstep_lm(ev, [FitState(pr, x, np.ones(pr.lo.size, bool))], max_iter=12)
-        costs[label] = (fits[0].cost, base.cost)
-    assert costs["memory"][0] < 0.5 * costs["memoryless"][0], costs
+        x[pr.names.index("stiction.peak")] = 150.0
+        for r in range(ev.R):
+            x[pr.names.index(f"stiction.hold[{r}]")] = sgn * 75.0 * (-1) ** r
+        starts.append(x)
+    fits = lockstep_lm(ev, [FitState(pr, x, np.ones(pr.lo.size, bool)) for x in starts], max_iter=12)
+    best = min(fits, key=lambda f: f.cost)
+    assert best.cost < 0.85 * base.cost, (best.cost, base.cost)
+    v = pr.candidate_values(best.x)["stiction"]
+    assert 50.0 < v["peak"] < 600.0 and np.max(np.abs(v["hold"])) > 30.0

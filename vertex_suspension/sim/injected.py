@@ -10,8 +10,9 @@ effect         injected (the "real" rover)                      candidate (:mod:
 =============  ==============================================  ==========================================
 friction       Dahl friction with memory (state), a level per   Coulomb level per direction, memoryless
                direction, presliding hysteresis                 tanh-regularised
-stiction       reset-integrator stick-slip (Haessig-Friedland): static holding torque per impulse run,
-               stuck spring + breakaway torque, states           released at the impulse
+stiction       reset-integrator stick-slip (Haessig-Friedland): LuGre friction with memory (a smooth
+               stuck spring + breakaway torque, discrete stuck /  bristle, Stribeck breakaway peak, running
+               slipping modes, no running friction (states)      level <= half of it) + held torque per run
 geometry       caster-adjustment bar loop with pin play and a   factors on the swingarm and over-wheel
                finite bar stiffness: the over-wheel structure   lengths (a rigid wheel point)
                turns about its bolt with the load and the angle
