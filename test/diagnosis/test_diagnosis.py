@@ -54,7 +54,8 @@ def test_every_effect_has_a_candidate_of_another_form(fl):
         assert isinstance(inj, ForceElement) and not isinstance(inj, cand_cls)
         assert type(inj).__mro__[1] is not cand_cls
         if getattr(inj, "n_states", 0):
-            # memory (internal states) against a memoryless candidate
+            # integrated states against a candidate of another form: a memoryless one, or the
+            # stiction candidate's LuGre law (test_diagnosis_memory checks it is another form)
             assert not getattr(cand_cls, "n_states", 0)
             continue
         if name in ("geometry", "mass"):
