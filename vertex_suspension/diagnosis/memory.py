@@ -42,8 +42,9 @@ Array = np.ndarray
 class LuGreStiction(Candidate):
     """Stiction with memory: LuGre friction at the pivot, T = -sigma0 z with the bristle state
     dz/dt = w - |w| z / z_ss(w), z_ss(w) = g(w) / sigma0, g(w) = peak (ratio + (1 - ratio)
-    exp(-(w / velocity)^2)), sigma0 = peak / presliding (a stiff presliding spring). Before each impulse the bristle holds
-    the run's ``hold`` torque (one value per run: where friction held the swingarm)."""
+    exp(-(w / velocity)^2)), sigma0 = peak / presliding (a stiff presliding spring). Before
+    each impulse the bristle holds the run's ``hold`` torque (one value per run: where
+    friction held the swingarm)."""
 
     name = "cand_stiction"
     effect = "stiction"
