@@ -24,6 +24,7 @@ import numpy as np
 from ..model.elements import ForceElement, Snapshot, dual_rate_energy, dual_rate_force, see_member_energy, see_member_force
 from ..model.loads import member_zero, moved_wheel_gravity, nominal_wheel0, sprung_mass_terms, wheel_mass_terms
 from ..model.params import CornerParams
+from .memory import LuGreStiction
 
 Array = np.ndarray
 
@@ -484,6 +485,4 @@ CANDIDATES.update(SENSOR_CANDIDATES)
 
 # stiction with memory (a stateful candidate, :mod:`.memory`) replaces the memoryless
 # StictionHold in the library; StictionHold stays importable for comparison
-from .memory import LuGreStiction  # noqa: E402  (needs Candidate, defined above)
-
 CANDIDATES["stiction"] = LuGreStiction

@@ -32,14 +32,13 @@ from typing import Any
 
 import numpy as np
 
-from ..model.elements import Snapshot
+from ..model.elements import ForceElement, Snapshot
 from ..model.params import CornerParams
-from .candidates import Candidate
 
 Array = np.ndarray
 
 
-class LuGreStiction(Candidate):
+class LuGreStiction(ForceElement):
     """Stiction with memory: LuGre friction at the pivot, T = -sigma0 z with the bristle state
     dz/dt = w - |w| z / z_ss(w), z_ss(w) = g(w) / sigma0, g(w) = peak (ratio + (1 - ratio)
     exp(-(w / velocity)^2)), sigma0 = peak / presliding (a stiff presliding spring). Before
@@ -58,7 +57,12 @@ class LuGreStiction(Candidate):
     presliding = 0.001        #: rad, bristle deflection at the breakaway torque
 
     def __init__(self, p: CornerParams, **params: Any):
-        super().__init__(p, **params)
+        unknown = set(params) - set(self.parameters) - set(self.event_parameters)
+        if unknown:
+            raise TypeError(f"{type(self).__name__}: unknown parameter(s) {sorted(unknown)}")
+        self.p = p
+        for name, (null, _, _) in {**self.parameters, **self.event_parameters}.items():
+            setattr(self, name, params.get(name, null))
         self.z = np.zeros(1)
         self.reset(np.shape(np.asarray(self.peak)))
 
