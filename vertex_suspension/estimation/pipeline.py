@@ -14,14 +14,14 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..model.dynamics import CornerModel
 from .corner import CornerEstimate, CornerEstimator, EstimatorSettings
-from .glitch import HeldWhileDriven, StuckDetector, make_channel_guard, make_glitch_filter
+from .glitch import ENCODER_LSB, HeldWhileDriven, StuckDetector, make_channel_guard, make_glitch_filter
 from .monitor import CornerMonitor, MonitorSettings
 
 
@@ -45,6 +45,25 @@ class PipelineSettings:
     rest_prior_s: float = 0.0
     rest_tau_sigma: float = 100.0        #: N m
     rest_rate: float = 0.02              #: rad/s
+    #: held-value gate (:meth:`CornerPipeline._held`): an encoder value that repeats while the
+    #: corner filter says the arm moved more than this over the repeats (its rate less two
+    #: sigmas, and its prediction from before the value came) is a held value: it and its
+    #: repeats are rejected. 0: off
+    held_motion: float = 1.5 * ENCODER_LSB     #: rad
+    #: lock-out guard of the held-value gate: after this many repeats rejected in a row, the value
+    #: is taken as real (the arm did stop; counted) and goes to the filter again
+    held_max: int = 15
+    #: the held-value gate decides on a run of repeats no later than this many repeats into it
+    held_within: int = 3
+    #: ... and only after this many encoder samples in a row were used
+    held_quiet: int = 5
+    #: the corner filter's veto of the glitch filter: a sample the glitch filter flags is used
+    #: after all when the filter's prediction (state and covariance predicted to its time) has it
+    #: within ``glitch_veto`` in normalised innovation squared and within ``glitch_veto_max`` of
+    #: the predicted angle (the glitch filter's fit is thrown off by a bad neighbour, the
+    #: model is not); 0: off. The sample still meets the filter's own gate
+    glitch_veto: float = 9.0
+    glitch_veto_max: float = 3.0 * ENCODER_LSB     #: rad
 
 
 class CornerPipeline:
@@ -56,6 +75,10 @@ class CornerPipeline:
         self.settings = settings or PipelineSettings()
         self.backend = backend
         self.counts: Counter[str] = Counter()
+        #: when a list: every encoder sample's outcome is appended as ``(t, outcome)`` ("used" or
+        #: the rejection reason, as in :attr:`counts`), in the order the samples are ruled on
+        #: (the glitch filter's lookahead delays the ruling); for measuring recall per sample
+        self.encoder_log: list[tuple[float, str]] | None = None
         self._new()
 
     def _new(self) -> None:
@@ -65,6 +88,14 @@ class CornerPipeline:
         self.monitor = CornerMonitor(s.monitor) if s.monitor is not None else None
         self._queue: list[tuple[float, int, float]] = []      # (t, seq, force)
         self._seq = 0
+        #: the newest raw encoder samples (t, x) as pushed, for the held-value gate's lookahead
+        self._raw: deque[tuple[float, float]] = deque(maxlen=64)
+        self._hold: float | None = None        # the value being rejected as held
+        self._hold_n = 0
+        self._hold_free: float | None = None   # a value the lock-out guard let through
+        self._run_rate = 0.0                   # _rate_low() when the current value first came
+        self._run_state: tuple | None = None   # the filter's (t, x, P) then
+        self._used_run = 0                     # encoder samples used in a row
         self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
         #: time of the newest sample each stream had accepted (past the checks and the glitch
         #: filter): staleness follows these, never a sample that was rejected
@@ -125,8 +156,11 @@ class CornerPipeline:
         itself, as :class:`~.vehicle_estimator.VehicleEstimator` does, skips the posterior's
         output transform)."""
         if not self._check("encoder", t, theta, velocity):
+            if self.encoder_log is not None:
+                self.encoder_log.append((t, "rejected:invalid"))
             return []
         self.stuck["encoder"].push_encoder(t, theta)
+        self._raw.append((float(t), float(theta)))
         return self._process(self.glitch.push(t, theta, velocity), estimates)
 
     def flush(self) -> list[CornerEstimate]:
@@ -157,20 +191,137 @@ class CornerPipeline:
         res = f.update_with(np.zeros(1), np.array([[s.rest_tau_sigma**2]]), lambda X: X[:, 2:3], gate=False)
         self.counts["encoder:rest prior applied" if res.accepted else "encoder:rest prior rejected"] += 1
 
+    def _held(self, t: float, x: float) -> str:
+        """The held-value gate on a released encoder sample: '' (not held) or the outcome.
+
+        A value held by the logger or a driver repeats exactly while the arm moves on; quantised
+        samples of an arm that moves more than a count must change. At release the glitch
+        filter's lookahead has the next samples. The sample is held when it repeats the sample
+        before it and every later one pushed so far (at least ``glitch_lookahead``) repeats it
+        too, and, over the whole run of that value, both the corner filter's rate when the value
+        first came (less two of its sigmas) times the run's span and the filter's prediction from
+        then to the newest sample leave the value by more than ``held_motion``. Guards: the
+        decision is taken no later than ``held_within`` repeats into the run (a value the data
+        have held for long while the filter says the arm moves is the filter's error) and only
+        after ``held_quiet`` samples in a row were used (a filter pulled by a glitch it took
+        would call the samples that follow held). Once held, every repeat is rejected until the
+        value changes or ``held_max`` repeats were rejected in a row: the lock-out guard, then
+        the arm did stop, the value goes to the filter again (counted)."""
+        s = self.settings
+        if s.held_motion <= 0.0:
+            return ""
+        if self._hold is not None:
+            if x == self._hold:
+                if self._hold_n < s.held_max:
+                    self._hold_n += 1
+                    return "rejected:held value"
+                self.counts["encoder:held value taken as real (lock-out guard)"] += 1
+                self._hold_free, self._hold = self._hold, None
+                return ""
+            self._hold = None
+        est = self.estimator
+        raw = self._raw
+        i = len(raw) - 1
+        while i >= 0 and raw[i][0] != t:
+            i -= 1
+        if i < 1 or raw[i - 1][1] != x:
+            # a new value: the filter's rate before it takes any repeat of it (a held value
+            # ingested drags the filter's rate down with it)
+            self._run_rate = self._rate_low()
+            f = est.ufilter
+            self._run_state = (est.t, f.x.copy(), f.P.copy()) if est.initialised and est.t is not None else None
+            self._hold_free = None
+            return ""
+        if x == self._hold_free:
+            return ""
+        self._hold_free = None
+        if not est.initialised or est.t is None or self._used_run < s.held_quiet:
+            # the filter's rate is trusted only while it has taken every sample for a while
+            # (one pulled by a glitch it took would call the data that follow held)
+            return ""
+        if len(raw) - 1 - i < s.glitch_lookahead:
+            return ""
+        for j in range(i + 1, len(raw)):
+            if raw[j][1] != x:
+                return ""
+        first = i - 1
+        while first > 0 and raw[first - 1][1] == x:
+            first -= 1
+        if i - first > s.held_within:
+            # the data have held this value for long and the filter says the arm moves: the
+            # filter is wrong (pulled by something it took), not the data
+            return ""
+        if self._run_rate * (raw[-1][0] - raw[first][0]) <= s.held_motion:
+            return ""
+        # and the filter as it was before the value came, predicted to the newest sample (its
+        # model knows a decelerating arm), has left the value by more than ``held_motion`` too
+        rs = self._run_state
+        try:
+            pred = est.backend.predicted(rs[0], raw[-1][0], rs[1], rs[2]) if rs is not None else None
+        except (ValueError, np.linalg.LinAlgError):
+            pred = None
+        if pred is None or abs(float(pred[0][0]) - x) <= s.held_motion:
+            return ""
+        self._hold, self._hold_n = x, 1
+        return "rejected:held value"
+
+    def _veto(self, t: float, x: float) -> bool:
+        """The corner filter overrules the glitch filter on the sample (t, x) (counted)."""
+        s, est = self.settings, self.estimator
+        if s.glitch_veto <= 0.0 or not est.initialised or est.t is None or not t > est.t:
+            return False
+        try:
+            pred = est.predicted(t)
+        except (ValueError, np.linalg.LinAlgError):
+            pred = None
+        if pred is None:
+            return False
+        y = x - float(pred[0][0])
+        S = float(pred[1][0, 0]) + est.settings.encoder_sigma**2 + est.settings.encoder_extra_sigma**2
+        if abs(y) <= s.glitch_veto_max and y * y <= s.glitch_veto * S:
+            self.counts["encoder:glitch overruled by the filter's prediction"] += 1
+            return True
+        return False
+
+    def _rate_low(self) -> float:
+        """|theta_dot| less two of its sigmas, of the corner filter now (0 before it starts)."""
+        est = self.estimator
+        if not est.initialised:
+            return 0.0
+        f = est.ufilter
+        return max(abs(float(f.x[1])) - 2.0 * math.sqrt(max(float(f.P[1, 1]), 0.0)), 0.0)
+
+    def _encoder_outcome(self, t: float, outcome: str) -> None:
+        self.counts[f"encoder:{outcome}"] += 1
+        self._used_run = self._used_run + 1 if outcome == "used" else 0
+        if self.encoder_log is not None:
+            self.encoder_log.append((t, outcome))
+
     def _process(self, released, estimates: bool = True) -> list[CornerEstimate]:
         out = []
         for r in released:
             while self._queue and self._queue[0][0] < r.t:
                 self._apply_load_cell(heapq.heappop(self._queue))
-            if r.glitch:
-                self.counts["encoder:rejected:glitch"] += 1
+            held = self._held(r.t, r.x)
+            if r.glitch and not self._veto(r.t, r.x):
+                self._encoder_outcome(r.t, "rejected:glitch")
+                continue
+            if held:
+                self._encoder_outcome(r.t, held)
                 continue
             if self.estimator.t is not None and r.t <= self.estimator.t:
-                self.counts["encoder:rejected:older than the filter"] += 1
+                self._encoder_outcome(r.t, "rejected:older than the filter")
                 continue
+            f = self.estimator.ufilter
+            gated = f.counts.get("rejected:innovation gate", 0)
             used = self.estimator.add_encoder(r.t, r.x, r.v)
             self.accepted_t["encoder"] = r.t
-            self.counts["encoder:used" if used else "encoder:rejected:gate or not ready"] += 1
+            if used:
+                self._encoder_outcome(r.t, "used")
+            elif f.counts.get("rejected:innovation gate", 0) > gated:
+                self._encoder_outcome(r.t, "rejected:innovation gate")
+            else:
+                self._encoder_outcome(r.t, "rejected:not ready")
             if self.monitor is not None:
                 self.monitor.observe(self.estimator, "encoder", r.t, used)
             if self.settings.rest_prior_s > 0.0 and used:
@@ -186,10 +337,16 @@ class CornerPipeline:
 
 
 def run_recording(model: CornerModel, rec, settings: PipelineSettings | None = None,
-                  use_velocity: bool = True):
+                  use_velocity: bool = True, plausibility=None, log: bool = False, backend: str | None = None):
     """Feed a (synthetic) :class:`~vertex_suspension.sim.synthetic.Recording` through the pipeline
-    in arrival order; return the estimates and the counts."""
-    pipe = CornerPipeline(model, settings)
+    in arrival order; return the estimates and the pipeline (its counts).
+
+    ``plausibility``: an :class:`~.admission.Plausibility` the encoder samples meet first, as the
+    vehicle estimator's are (rejected ones are logged as ``rejected:<reason>``); ``log``: keep
+    every encoder sample's outcome in ``pipe.encoder_log`` (see :func:`encoder_rejected`)."""
+    pipe = CornerPipeline(model, settings, backend)
+    if log:
+        pipe.encoder_log = []
     events = [(t, 0, i) for i, t in enumerate(rec.actuator_t)]
     if rec.load_cell_t is not None:
         events += [(t, 1, i) for i, t in enumerate(rec.load_cell_t)]
@@ -202,7 +359,23 @@ def run_recording(model: CornerModel, rec, settings: PipelineSettings | None = N
         elif kind == 1:
             pipe.push_load_cell(t, rec.load_cell_force[i])
         else:
-            out.extend(pipe.push_encoder(t, rec.encoder_theta[i],
-                                         rec.encoder_velocity[i] if use_velocity else None))
+            v = rec.encoder_velocity[i] if use_velocity else None
+            if plausibility is not None:
+                why = plausibility.encoder(float(rec.encoder_theta[i]), v)
+                if why:
+                    pipe.counts[f"encoder:rejected:{why}"] += 1
+                    if pipe.encoder_log is not None:
+                        pipe.encoder_log.append((t, f"rejected:{why}"))
+                    continue
+            out.extend(pipe.push_encoder(t, rec.encoder_theta[i], v))
     out.extend(pipe.flush())
     return out, pipe
+
+
+def encoder_rejected(pipe: CornerPipeline, t: np.ndarray) -> np.ndarray:
+    """From a pipeline's ``encoder_log``: True for each encoder time in ``t`` whose sample was not
+    used (rejected for any reason, or never ruled on)."""
+    if pipe.encoder_log is None:
+        raise ValueError("the pipeline kept no encoder log (run_recording(..., log=True))")
+    used = {tt for tt, o in pipe.encoder_log if o == "used"}
+    return np.array([float(tt) not in used for tt in t], bool)
