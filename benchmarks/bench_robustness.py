@@ -21,14 +21,20 @@ generator does not make (held values for 0.11 s, runs of 2 and 3 bad samples, sm
 0.1-0.2 deg, wrap-around by 2 pi on the encoder; spikes of 0.25 in on the actuator and of 150-300
 lbf on the load cell, single or runs of 2-3): recall over the bad samples whose error exceeds
 3 noise sigma, and the share of good samples rejected. The encoder's noise sigma is its
-quantisation (LSB / sqrt 12); encoder samples are judged by the plausibility check and the
-streaming glitch filter, as in the pipeline; the actuator by its causal gate; the load cell by
+quantisation (LSB / sqrt 12) and a sample's error is taken against what a perfect encoder reads
+(the truth before quantisation); good samples are those not corrupted. Encoder samples go through
+the pipeline the node and the replay run (``pipeline.run_recording``: the plausibility check, the
+streaming glitch filter with the corner filter's veto, the held-value gate, the corner filter's
+innovation gate), each sample's outcome logged; a sample is counted rejected for any reason,
+start-up included (``outlier_false_rejection_encoder_good_clean_*``: the same on the clean
+recording, what the filter rejects with no corruption at all); the actuator by its causal gate; the load cell by
 the corner filter's innovation gate through the pipeline (counts: the rejections of the run
 with spikes less those of the clean run, so an approximation; its false rejections are the
 clean run's). The data come from the model the estimator runs: this shows the handling of the
 shapes, not accuracy on a real rover.
 
-    python benchmarks/bench_robustness.py          # all figures, JSON
+    python benchmarks/bench_robustness.py              # all figures, JSON
+    python benchmarks/bench_robustness.py --outliers   # the outlier figures only
 """
 from __future__ import annotations
 
@@ -178,7 +184,10 @@ def _outliers():
     if "out" in _CACHE:
         return _CACHE["out"]
     from vertex_suspension.estimation import admission as A
-    from vertex_suspension.estimation.glitch import ENCODER_LSB, make_channel_guard, make_glitch_filter
+    from dataclasses import replace as _replace
+
+    from vertex_suspension.estimation.glitch import ENCODER_LSB, make_channel_guard
+    from vertex_suspension.estimation.pipeline import encoder_rejected, run_recording
     from vertex_suspension.model import units as u
     from vertex_suspension.model.dynamics import CornerModel
     from vertex_suspension.model.params import load_config
@@ -196,9 +205,14 @@ def _outliers():
     for cond, scs in scen.items():
         tally: dict = {}
         for i, sc in enumerate(scs):
-            r = record(m, sc, SensorModel(glitches=False), seed=i)
+            sm = SensorModel(glitches=False)
+            r = record(m, sc, sm, seed=i)
             t, th = r.encoder_t, r.encoder_theta.copy()
             n = t.size
+            # a sample's error is against what a perfect encoder reads at that time (the truth,
+            # before quantisation): the noise sigma is the quantisation's, about that
+            assert np.array_equal(t, r.truth["t"])
+            ref = (1.0 + sm.encoder_scale) * r.truth["theta"] + sm.encoder_offset
             bad = np.zeros(n, bool)
             shape = np.array([""] * n, object)
             k = 20
@@ -217,24 +231,17 @@ def _outliers():
                     idx = np.array([k])
                     th[idx] += rng.choice([-1, 1]) * 2.0 * math.pi
                 th[idx] = np.round(th[idx] / ENCODER_LSB) * ENCODER_LSB
-                err = np.abs(th[idx] - r.encoder_theta[idx])
+                err = np.abs(th[idx] - ref[idx])
                 bad[idx] = err > 3.0 * sig_enc
                 shape[idx] = s
                 k += 25
-            f = make_glitch_filter()
-            flagged = np.zeros(n, bool)
-            keep = []
-            for j in range(n):
-                if plaus.encoder(float(th[j]), None):
-                    flagged[j] = True
-                    continue
-                keep.append(j)
-            rel = []
-            for j in keep:
-                rel.extend(f.push(t[j], th[j]))
-            rel.extend(f.flush())
-            for j, x in zip(keep, rel):
-                flagged[j] = x.glitch
+            # the encoder: through the pipeline the node and the replay run (plausibility, glitch
+            # filter, held-value gate, the corner filter's innovation gate), sample by sample
+            _, pipe = run_recording(m, _replace(r, encoder_theta=th), plausibility=plaus, log=True)
+            flagged = encoder_rejected(pipe, t)
+            _, pipe0 = run_recording(m, r, plausibility=plaus, log=True)
+            a, b = tally.get("encoder_good_clean", (0, 0))
+            tally["encoder_good_clean"] = (a + int(encoder_rejected(pipe0, t).sum()), b + n)
             corrupted = shape != ""
             for s in ("held", "run2", "run3", "small", "wrap"):
                 sel = bad & (shape == s)
@@ -263,9 +270,6 @@ def _outliers():
             # load cell: its outliers are the filter's innovation gate's, so through the pipeline:
             # the rejections of a run with spikes, less those of the same run without them
             if r.load_cell_force is not None:
-                from dataclasses import replace as _replace
-
-                from vertex_suspension.estimation.pipeline import run_recording
                 x = r.load_cell_force.copy()
                 nb = np.zeros(x.size, bool)
                 k = 15
@@ -283,7 +287,7 @@ def _outliers():
                 a, b = tally.get("load_cell_good", (0, 0))
                 tally["load_cell_good"] = (a + rej[0], b + int(x.size))
         for key, (a, b) in tally.items():
-            res[f"outlier_{'false_rejection' if key.endswith('good') else 'recall'}_{key}_{cond}"] = \
+            res[f"outlier_{'false_rejection' if '_good' in key else 'recall'}_{key}_{cond}"] = \
                 round(a / b, 4) if b else None
     _CACHE["out"] = res
     return res
@@ -301,6 +305,9 @@ BENCHMARKS = {
 
 
 def main() -> int:
+    if "--outliers" in sys.argv:
+        print(json.dumps(_outliers(), indent=2))
+        return 0
     out = {k: f() for k, f in BENCHMARKS.items()}
     out.update(_outliers())
     if "--no-setup" in sys.argv:
