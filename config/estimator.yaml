@@ -35,6 +35,10 @@
     load_share_update: 0.02
     # spurious-sample threshold in robust standard deviations [-] (1.0 .. 100.0)
     glitch_k: 6.0
+    # encoder held-value gate: a repeated value is held when the filter says the arm moved more than this over the repeats (0: off) [rad] (0.0 .. 0.1)
+    held_motion: 0.0011504855909142309
+    # a glitch-flagged encoder sample is used when within this normalised innovation squared of the filter's prediction (and 3 counts; 0: off) [-] (0.0 .. 100.0)
+    glitch_veto: 9.0
     # encoder noise beyond 13-bit quantisation [rad] (0.0 .. 0.1)
     encoder_extra_sigma: 0.0
     # load-cell one-sigma [N] (0.01 .. 10000.0)

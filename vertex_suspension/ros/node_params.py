@@ -63,6 +63,10 @@ PARAMETERS: tuple[Param, ...] = (
     Param("load_share_update", 0.02, "-", "rebuild a corner model when its attitude load share moves this much",
           0.0, 0.5),
     Param("glitch_k", 6.0, "-", "spurious-sample threshold in robust standard deviations", 1.0, 100.0),
+    Param("held_motion", float(1.5 * 2.0 * np.pi / 2**13), "rad", "encoder held-value gate: a repeated value is "
+          "held when the filter says the arm moved more than this over the repeats (0: off)", 0.0, 0.1),
+    Param("glitch_veto", 9.0, "-", "a glitch-flagged encoder sample is used when within this normalised innovation "
+          "squared of the filter's prediction (and 3 counts; 0: off)", 0.0, 100.0),
     Param("encoder_extra_sigma", 0.0, "rad", "encoder noise beyond 13-bit quantisation", 0.0, 0.1),
     Param("load_cell_sigma", float(3.0 * u.LBF), "N", "load-cell one-sigma", 0.01, 1.0e4),
     Param("actuator_lag", 0.05, "s", "drive report lag compensated in the actuator input", 0.0, 1.0),
@@ -173,6 +177,7 @@ def build(values: Mapping[str, Any]):
     from ..estimation.consider import ConsiderSettings
     from ..estimation.monitor import MonitorSettings
     pipe = replace(PipelineSettings(), estimator=est, glitch_k=float(v["glitch_k"]),
+                   held_motion=float(v["held_motion"]), glitch_veto=float(v["glitch_veto"]),
                    monitor=MonitorSettings() if v["model_monitor"] else None,
                    rest_prior_s=float(v["rest_prior_s"]))
     margins = replace(MarginSettings(), strap_tension_rating=float(v["strap_tension_rating"]),
