@@ -193,3 +193,22 @@ def test_a_stuck_encoder_is_reported_in_the_health(config):
         ve.swingarm(st, names, [theta] * 4)
     h = ve.health(st)
     assert "encoder stuck" in h["fr"]["message"]
+
+
+def test_every_encoder_sample_gets_one_outcome(recordings):
+    """SYNTHETIC, all shapes and a NaN and an out-of-order sample: every encoder sample has
+    exactly one logged outcome, and the counts are the log's."""
+    from collections import Counter
+    m, plaus, sm, recs = recordings
+    r = recs["impulse"]
+    th, _, _ = corrupt(r, sm, ["held", "run2", "run3", "small", "wrap", "ramp"], seed=3)
+    th[100] = np.nan
+    t = r.encoder_t.copy()
+    t[200] = t[198]
+    _, pipe = run_recording(m, replace(r, encoder_theta=th, encoder_t=t), plausibility=plaus, log=True)
+    assert len(pipe.encoder_log) == t.size
+    logged = Counter(f"encoder:{o}" for _, o in pipe.encoder_log)
+    counted = {k: v for k, v in pipe.counts.items() if k == "encoder:used" or k.startswith("encoder:rejected:")}
+    assert logged == Counter(counted)
+    assert logged["encoder:rejected:out of order"] == 1
+    assert dict(pipe.encoder_log)[t[100]] == "rejected:outside the travel"      # NaN: the plausibility check's

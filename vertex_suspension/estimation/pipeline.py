@@ -5,6 +5,12 @@ handed to :meth:`CornerPipeline.push_encoder`, :meth:`push_actuator` or
 :meth:`push_load_cell`; the pipeline returns the estimates it can now produce. Every input
 is either used or counted as rejected with a reason (:attr:`counts`).
 
+Encoder outliers, in order: the streaming glitch filter (:mod:`.glitch`), whose flag the corner
+filter's prediction may overrule (``glitch_veto``); the held-value gate (:meth:`CornerPipeline._held`,
+``held_motion``); then the corner filter's own innovation gate, with its gate recovery. Each
+rejection is counted with its reason (``encoder:rejected:glitch``, ``held value``, ``innovation
+gate``, ``not ready``); a rejected sample is not used and the filter predicts across it.
+
 Timing: the glitch filter needs two later encoder samples before it rules on one, so
 estimates are produced for sample k when sample k+2 arrives (20 ms at 100 Hz). Load-cell
 samples wait in a queue and are applied in time order with the released encoder samples, so
@@ -79,6 +85,7 @@ class CornerPipeline:
         #: the rejection reason, as in :attr:`counts`), in the order the samples are ruled on
         #: (the glitch filter's lookahead delays the ruling); for measuring recall per sample
         self.encoder_log: list[tuple[float, str]] | None = None
+        self._why = ""
         self._new()
 
     def _new(self) -> None:
@@ -124,9 +131,11 @@ class CornerPipeline:
                     break
         if not finite:
             self.counts[f"{stream}:rejected:non-finite"] += 1
+            self._why = "rejected:non-finite"
             return False
         if t <= self._last[stream]:
             self.counts[f"{stream}:rejected:out of order"] += 1
+            self._why = "rejected:out of order"
             return False
         self._last[stream] = t
         return True
@@ -157,7 +166,7 @@ class CornerPipeline:
         output transform)."""
         if not self._check("encoder", t, theta, velocity):
             if self.encoder_log is not None:
-                self.encoder_log.append((t, "rejected:invalid"))
+                self.encoder_log.append((t, self._why))
             return []
         self.stuck["encoder"].push_encoder(t, theta)
         self._raw.append((float(t), float(theta)))
