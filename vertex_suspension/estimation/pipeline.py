@@ -62,7 +62,7 @@ class PipelineSettings:
     #: the held-value gate decides on a run of repeats no later than this many repeats into it
     held_within: int = 3
     #: ... and only after this many encoder samples in a row were used
-    held_quiet: int = 5
+    held_quiet: int = 10
     #: the corner filter's veto of the glitch filter: a sample the glitch filter flags is used
     #: after all when the filter's prediction (state and covariance predicted to its time) has it
     #: within ``glitch_veto`` in normalised innovation squared and within ``glitch_veto_max`` of
