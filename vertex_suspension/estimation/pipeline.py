@@ -274,8 +274,9 @@ class CornerPipeline:
         self._hold, self._hold_n = x, 1
         return "rejected:held value"
 
-    def _veto(self, t: float, x: float) -> bool:
-        """The corner filter overrules the glitch filter on the sample (t, x) (counted)."""
+    def _veto(self, t: float, x: float, v: float | None = None) -> bool:
+        """The corner filter overrules the glitch filter on the sample (t, x) (counted); where the
+        filter fuses the velocity channel, its rate ``v`` must be within ``glitch_veto`` too."""
         s, est = self.settings, self.estimator
         if s.glitch_veto <= 0.0 or not est.initialised or est.t is None or not t > est.t:
             return False
@@ -287,6 +288,13 @@ class CornerPipeline:
             return False
         y = x - float(pred[0][0])
         S = float(pred[1][0, 0]) + est.settings.encoder_sigma**2 + est.settings.encoder_extra_sigma**2
+        es = est.settings
+        if es.use_velocity and v is not None:
+            if not math.isfinite(v):
+                return False
+            yv = v - float(pred[0][1])
+            if yv * yv > s.glitch_veto * (float(pred[1][1, 1]) + es.velocity_sigma**2):
+                return False
         if abs(y) <= s.glitch_veto_max and y * y <= s.glitch_veto * S:
             self.counts["encoder:glitch overruled by the filter's prediction"] += 1
             return True
@@ -312,7 +320,7 @@ class CornerPipeline:
             while self._queue and self._queue[0][0] < r.t:
                 self._apply_load_cell(heapq.heappop(self._queue))
             held = self._held(r.t, r.x)
-            if r.glitch and not self._veto(r.t, r.x):
+            if r.glitch and not self._veto(r.t, r.x, r.v):
                 self._encoder_outcome(r.t, "rejected:glitch")
                 continue
             if held:
