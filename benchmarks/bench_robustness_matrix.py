@@ -31,31 +31,75 @@ AFTER = R.Honesty(consider=True, monitor=True)
 EXCITATION_S = {"impulse": 2.0, "sweep": 0.0}
 
 
+def detected(r) -> bool:
+    """A first ERROR within 10 s of the excitation (the impulse at 2 s, the sweep's start)."""
+    return math.isfinite(r.first_alarm) and r.first_alarm - EXCITATION_S[r.case.scenario] <= 10.0
+
+
 def detection(results) -> tuple[float, int, int]:
     hit = n = 0
     for r in results:
         if r.case.truth not in injected.INJECTABLE:
             continue
         n += 1
-        t0 = EXCITATION_S[r.case.scenario]
-        if math.isfinite(r.first_alarm) and r.first_alarm - t0 <= 10.0:
-            hit += 1
+        hit += detected(r)
     return (hit / n if n else math.nan), hit, n
 
 
-def false_alarms(minutes: float, workers: int, corners=CORNER_NAMES) -> tuple[float, float, int]:
-    """Clean runs (impulse and sweep, each corner, new seeds) until ``minutes`` of data."""
-    per = {"impulse": 8.0, "sweep": 30.0}
+def detection_table(results) -> dict[str, dict[str, str]]:
+    """Per injected effect and per corner: ``detected / runs``."""
+    out: dict[str, dict[str, list[int]]] = {}
+    for r in results:
+        if r.case.truth not in injected.INJECTABLE:
+            continue
+        cell = out.setdefault(r.case.truth, {}).setdefault(r.case.corner, [0, 0])
+        cell[0] += detected(r)
+        cell[1] += 1
+    return {e: {c: f"{h}/{n}" for c, (h, n) in row.items()} for e, row in out.items()}
+
+
+def false_alarms(minutes: float, workers: int, corners=CORNER_NAMES, honesty: R.Honesty = AFTER
+                 ) -> tuple[float, float, int, dict]:
+    """Clean-model runs until ``minutes`` of data, each corner, new seeds: impulses and sweeps,
+    with and without a terrain torque the filter does not run (``*_terrain``, the harder
+    half). Returns the rate per hour, the hours, the alarms and the alarms per scenario."""
+    scen = R.SCENARIOS + R.TERRAIN_SCENARIOS
     cases, total, seed = [], 0.0, 1
     while total < minutes * 60.0:
         for c in corners:
-            for s in R.SCENARIOS:
+            for s in scen:
                 cases.append(R.Case("clean", s, c, seed))
-                total += per[s]
+                total += R.DURATION[s]
         seed += 1
-    res = R.run_matrix(cases, R.Honesty(monitor=True), workers)
+    res = R.run_matrix(cases, honesty, workers)
     alarms = sum(r.alarms for r in res)
-    return alarms / (total / 3600.0), total / 3600.0, alarms
+    per = {s: sum(r.alarms for r in res if r.case.scenario == s) for s in scen}
+    return alarms / (total / 3600.0), total / 3600.0, alarms, per
+
+
+def _oracle_job(case: R.Case) -> tuple[R.Case, dict]:
+    return case, R.oracle_log_lr(case, cache=_ORACLE_CACHE[0])
+
+
+_ORACLE_CACHE: list = [None]
+
+
+def oracle(corners, workers: int, cache: str | None, stream: str = "") -> list[dict]:
+    """The Neyman-Pearson bound on detection (:func:`~vertex_suspension.sim.robustness.oracle_log_lr`)
+    for every stateless injected effect, both scenarios, ``corners``; each result appended to
+    ``stream`` (JSON lines) as it is done. Slow (the numpy filter, twice per case)."""
+    from concurrent.futures import ProcessPoolExecutor
+    _ORACLE_CACHE[0] = cache
+    todo = [c for c in R.cases([e for e in injected.INJECTABLE if e not in R.STATEFUL], corners=corners)]
+    out = []
+    with ProcessPoolExecutor(workers) as ex:
+        for case, res in ex.map(_oracle_job, todo):
+            row = {"truth": case.truth, "scenario": case.scenario, "corner": case.corner, **res}
+            out.append(row)
+            if stream:
+                with open(stream, "a") as fh:
+                    fh.write(json.dumps(row) + "\n")
+    return out
 
 
 def _result(d: dict) -> R.CaseResult:
@@ -63,7 +107,7 @@ def _result(d: dict) -> R.CaseResult:
     return R.CaseResult(case, d["metrics"], d["alarms"], d["first_alarm_s"])
 
 
-def _run_streaming(cases, workers: int, stream: str) -> list:
+def _run_streaming(cases, workers: int, stream: str, cache: str | None = None) -> list:
     """Every case as (before, after), in the order of ``cases``; each appended to ``stream``
     (JSON lines) as soon as it is done."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -72,7 +116,7 @@ def _run_streaming(cases, workers: int, stream: str) -> list:
         # the quick truths (compiled simulation) first, the injected effects (reference
         # integrator) after them: a run cut short still holds every parameter case
         todo = sorted(cases, key=lambda c: c.truth in injected.INJECTABLE)
-        futures = {ex.submit(R.run_case, c, (BEFORE, AFTER)): c for c in todo}
+        futures = {ex.submit(R.run_case, c, (BEFORE, AFTER), None, cache): c for c in todo}
         for f in as_completed(futures):
             pair = f.result()
             done[futures[f]] = pair
@@ -95,7 +139,15 @@ def main() -> int:
                     help="append each finished case to this JSON-lines file (a long run's partial results)")
     ap.add_argument("--from-stream", type=str, default="",
                     help="summarise the cases of a --stream file instead of running them")
+    ap.add_argument("--cache", type=str, default="",
+                    help="keep the recordings (pickles) in this directory: a second run skips the simulations")
+    ap.add_argument("--oracle", action="store_true",
+                    help="only the Neyman-Pearson bound per stateless effect (--corners, --stream)")
     a = ap.parse_args()
+    cache = a.cache or None
+    if a.oracle:
+        print(json.dumps(oracle(tuple(a.corners.split(",")), a.workers, cache, a.stream)))
+        return 0
     t0 = time.perf_counter()
     if a.quick:
         cases = R.cases(("clean", "compliance", "geometry", "bushing_rate-30%"), corners=("fl", "fr"))
@@ -106,14 +158,14 @@ def main() -> int:
         order = {c: i for i, c in enumerate(cases)}
         both.sort(key=lambda pair: order.get(pair[0].case, len(order)))
     else:
-        both = _run_streaming(cases, a.workers, a.stream)
+        both = _run_streaming(cases, a.workers, a.stream, cache)
     before = [b for b, _ in both]
     after = [x for _, x in both]
     sb, sa = R.summary(before), R.summary(after)
     rate, hit, n = detection(after)
-    fa, hours, alarms = (false_alarms(1.0 if a.quick else a.clean_minutes, a.workers,
-                                      ("fl", "fr") if a.quick else tuple(a.corners.split(",")))
-                         if a.clean_minutes > 0 else (math.nan, 0.0, 0))
+    fa, hours, alarms, fa_per = (false_alarms(1.0 if a.quick else a.clean_minutes, a.workers,
+                                              ("fl", "fr") if a.quick else tuple(a.corners.split(",")))
+                                 if a.clean_minutes > 0 else (math.nan, 0.0, 0, {}))
     out = {"cases": len(both), "cases_planned": len(cases), "coverage_min": sa["coverage_min"],
            "coverage_max": sa["coverage_max"],
            "coverage_in_band": sa["in_band"], "sigma_ratio_median": sa["sigma_ratio_median"],
@@ -122,6 +174,7 @@ def main() -> int:
            "coverage_in_band_before": sb["in_band"], "sigma_ratio_median_before": sb["sigma_ratio_median"],
            "monitor_detection_rate": rate, "monitor_detected": hit, "monitor_effect_runs": n,
            "monitor_false_alarms_per_hour": fa, "monitor_clean_hours": hours, "monitor_clean_alarms": alarms,
+           "monitor_clean_alarms_per_scenario": fa_per, "monitor_detection_per_effect": detection_table(after),
            "matrix_s": time.perf_counter() - t0, "synthetic": True}
     print(json.dumps(out))
     if a.markdown:

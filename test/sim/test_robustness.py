@@ -78,3 +78,47 @@ def test_unknown_truth_and_scenario_are_rejected(config):
         R.truth_model(config, "gremlins", "fr")
     with pytest.raises(ValueError, match="unknown scenario"):
         R.scenario(R.truth_model(config, "clean", "fr")[0], "moonwalk")
+
+
+def test_terrain_scenarios_add_a_torque_drawn_from_the_seed(config):
+    """The monitor's clean data: the filter's own model, with a wheel torque it does not run."""
+    model, _ = R.truth_model(config, "clean", "fl")
+    plain = R.scenario(model, "sweep")
+    a, b, c = (R.scenario(model, "sweep_terrain", s) for s in (1, 1, 2))
+    ts = [0.5 + 0.37 * k for k in range(70)]
+    ta = [a.inputs.wheel_torque(t) for t in ts]
+    assert ta == [b.inputs.wheel_torque(t) for t in ts]                 # deterministic in the seed
+    assert ta != [c.inputs.wheel_torque(t) for t in ts]
+    assert max(abs(x) for x in ta) > 50.0                               # a real torque, N m
+    assert all(plain.inputs.wheel_torque(t) == 0.0 for t in ts)
+    assert a.inputs.actuator(3.0) == plain.inputs.actuator(3.0) and a.duration == plain.duration
+    imp = R.scenario(model, "impulse_terrain", 1)
+    base = R.scenario(model, "impulse")
+    assert imp.inputs.wheel_torque(2.05) != base.inputs.wheel_torque(2.05)
+    assert R.DURATION["impulse_terrain"] == imp.duration
+
+
+def test_cached_recording_is_the_recording(tmp_path):
+    case = R.Case("clean", "impulse", "fl", seed=3)
+    fresh = R.recording(case)
+    first = R.recording(case, cache=str(tmp_path))
+    again = R.recording(case, cache=str(tmp_path))
+    assert list(tmp_path.iterdir()) and all(p.suffix == ".pkl" for p in tmp_path.iterdir())
+    for rec in (first, again):
+        assert (rec.encoder_theta == fresh.encoder_theta).all()
+        assert (rec.actuator_d == fresh.actuator_d).all()
+        assert (rec.truth["phi"] == fresh.truth["phi"]).all()
+
+
+def test_monitor_raises_no_alarm_on_a_terrain_torque_it_does_not_model():
+    """SYNTHETIC clean model plus terrain bumps and drift the filter does not run, on the
+    load-cell corner (both streams tested): no model gap, no ERROR."""
+    r = R.run_case(R.Case("clean", "sweep_terrain", "fr", seed=2), R.Honesty(monitor=True))
+    assert r.alarms == 0 and math.isnan(r.first_alarm)
+    assert all(r.metrics[q]["valid"] == 1.0 for q in R.HEADLINE)
+
+
+def test_the_oracle_bound_needs_a_model_a_filter_can_run():
+    for truth in ("clean", "friction", "stiction", "actuator_lag+50%"):
+        with pytest.raises(ValueError, match="no filter model"):
+            R.oracle_log_lr(R.Case(truth, "impulse", "fl"))

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..estimation.consider import ConsiderSettings, ConsiderTable, combine
 from ..estimation.monitor import MonitorSettings
-from ..estimation.pipeline import PipelineSettings, run_recording
+from ..estimation.pipeline import CornerPipeline, PipelineSettings, run_recording
 from ..model import units as u
 from ..model.dynamics import CornerModel
 from ..model.params import CORNER_NAMES, VertexConfig, load_config
@@ -132,12 +132,37 @@ def truth_model(cfg: VertexConfig, truth: str, corner: str) -> tuple[CornerModel
     raise ValueError(f"unknown truth {truth!r}; known: {', '.join(TRUTHS)}")
 
 
-def scenario(model: CornerModel, name: str):
-    if name == "impulse":
-        return impulse_scenario(model, theta_deg=15.0, magnitude=3000.0, duration=0.1, t0=2.0, t_end=8.0)
-    if name == "sweep":
-        return sweep_scenario(model, cycles=1.0, period=30.0)
-    raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
+#: the scenarios with a terrain torque the filter does not run (:func:`..consistency.terrain_torque`):
+#: the clean data of the monitor's false-alarm rate
+TERRAIN_SCENARIOS = ("impulse_terrain", "sweep_terrain")
+DURATION = {"impulse": 8.0, "sweep": 30.0, "impulse_terrain": 8.0, "sweep_terrain": 30.0}
+
+
+def scenario(model: CornerModel, name: str, seed: int = 0):
+    """``impulse`` or ``sweep``; ``*_terrain``: the same with a terrain wheel torque added
+    (half-sine bumps at Poisson times on a slow drift, drawn from its own stream of ``seed``)."""
+    base = name[:-len("_terrain")] if name in TERRAIN_SCENARIOS else name
+    if base == "impulse":
+        sc = impulse_scenario(model, theta_deg=15.0, magnitude=3000.0, duration=0.1, t0=2.0, t_end=8.0)
+    elif base == "sweep":
+        sc = sweep_scenario(model, cycles=1.0, period=30.0)
+    else:
+        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS + TERRAIN_SCENARIOS)}")
+    if base == name:
+        return sc
+    from dataclasses import replace as _replace
+
+    from ..model.dynamics import Inputs
+    from .consistency import terrain_torque
+    dt = 0.01
+    dist = terrain_torque(np.random.default_rng([seed, 2]), int(sc.duration / dt) + 2, dt)
+    base_torque = sc.inputs.wheel_torque
+
+    def torque(t: float) -> float:
+        return base_torque(t) + float(dist[min(int(t / dt + 1e-9), dist.size - 1)])
+
+    return _replace(sc, name=name, inputs=Inputs(sc.inputs.actuator, torque),
+                    description=sc.description + ", with a terrain torque the filter does not run")
 
 
 def evaluate(est, truth: dict[str, np.ndarray], valid: np.ndarray, consider: ConsiderTable | None = None
@@ -164,14 +189,39 @@ def evaluate(est, truth: dict[str, np.ndarray], valid: np.ndarray, consider: Con
     return out
 
 
-def run_case(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg: VertexConfig | None = None
-             ) -> CaseResult | list[CaseResult]:
-    """One case; with a tuple of :class:`Honesty` variants, one result per variant from the
-    same recording (the simulation is the expensive part)."""
-    variants = honesty if isinstance(honesty, tuple) else (honesty,)
+def recording(case: Case, cfg: VertexConfig | None = None, cache: str | None = None):
+    """The case's SYNTHETIC recording (deterministic in the case). ``cache``: a directory where
+    recordings are kept as pickles, keyed by the case (the simulation of an injected effect
+    takes 25-60 s; a cached recording is the same data). Only the bundled configuration is
+    cached (``cfg`` None)."""
+    path = None
+    if cache and cfg is None:
+        import os
+        import pickle
+        os.makedirs(cache, exist_ok=True)
+        path = os.path.join(cache, f"{case.truth}_{case.scenario}_{case.corner}_{case.seed}.pkl")
+        if os.path.exists(path):
+            with open(path, "rb") as fh:
+                return pickle.load(fh)
     cfg = cfg or load_config()
     truth, sensors = truth_model(cfg, case.truth, case.corner)
-    rec = record(truth, scenario(truth, case.scenario), sensors, seed=1000 * case.seed + 17)
+    rec = record(truth, scenario(truth, case.scenario, case.seed), sensors, seed=1000 * case.seed + 17)
+    if path is not None:
+        import os
+        import pickle
+        with open(path + ".tmp", "wb") as fh:
+            pickle.dump(rec, fh)
+        os.replace(path + ".tmp", path)
+    return rec
+
+
+def run_case(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg: VertexConfig | None = None,
+             cache: str | None = None) -> CaseResult | list[CaseResult]:
+    """One case; with a tuple of :class:`Honesty` variants, one result per variant from the
+    same recording (the simulation is the expensive part; ``cache``: :func:`recording`)."""
+    variants = honesty if isinstance(honesty, tuple) else (honesty,)
+    rec = recording(case, cfg, cache)
+    cfg = cfg or load_config()
     nominal = CornerModel(cfg.corner(case.corner))
     out, runs = [], {}
     for h in variants:
@@ -193,14 +243,14 @@ def cases(truths=TRUTHS, scenarios=SCENARIOS, corners=CORNER_NAMES, seed: int = 
 
 
 def _job(args):
-    case, honesty = args
-    return run_case(case, honesty)
+    case, honesty, cache = args
+    return run_case(case, honesty, cache=cache)
 
 
-def run_matrix(case_list: list[Case], honesty: Honesty | tuple[Honesty, ...] = Honesty(), workers: int = 2
-               ) -> list:
+def run_matrix(case_list: list[Case], honesty: Honesty | tuple[Honesty, ...] = Honesty(), workers: int = 2,
+               cache: str | None = None) -> list:
     """Every case (in a process pool); per case a result, or a list per variant."""
-    jobs = [(c, honesty) for c in case_list]
+    jobs = [(c, honesty, cache) for c in case_list]
     if workers > 1:
         with ProcessPoolExecutor(workers) as ex:
             return list(ex.map(_job, jobs))
@@ -244,3 +294,63 @@ def markdown(results: list[CaseResult], quantities=QUANTITIES) -> str:
         c = r.case
         lines.append(f"| {c.truth} | {c.scenario} | {c.corner} | " + " | ".join(cells) + f" | {r.alarms} |")
     return "\n".join(lines)
+
+
+#: injected effects with internal states (friction, stiction), which a filter's model cannot carry
+STATEFUL = ("friction", "stiction")
+
+
+def _loglik(model: CornerModel, rec, t_max: float) -> np.ndarray:
+    """Per accepted encoder and load-cell update of the nominal pipeline's filter on ``model``
+    (numpy back-end, which runs any model): (t, NIS, S)."""
+    pipe = CornerPipeline(model, PipelineSettings(), backend="numpy")
+    est = pipe.estimator
+    rows: list[tuple[float, float, float]] = []
+    for name in ("add_encoder", "add_load_cell"):
+        f = getattr(est, name)
+        stream = "encoder" if name == "add_encoder" else "load_cell"
+
+        def wrapped(t, *a, _f=f, _s=stream):
+            used = _f(t, *a)
+            if used:
+                rows.append((t, est.last_nis.get(_s, math.nan), float(np.ravel(est.ufilter.S)[0])))
+            return used
+        setattr(est, name, wrapped)
+    ev = [(t, 0, i) for i, t in enumerate(rec.actuator_t) if t <= t_max]
+    ev += [(t, 2, i) for i, t in enumerate(rec.encoder_t) if t <= t_max]
+    if rec.load_cell_t is not None:
+        ev += [(t, 1, i) for i, t in enumerate(rec.load_cell_t) if t <= t_max]
+    for t, kind, i in sorted(ev):
+        if kind == 0:
+            pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
+        elif kind == 1:
+            pipe.push_load_cell(t, rec.load_cell_force[i])
+        else:
+            pipe.push_encoder(t, rec.encoder_theta[i], rec.encoder_velocity[i], estimates=False)
+    pipe.flush()
+    return np.array(rows, float).reshape(-1, 3)
+
+
+def oracle_log_lr(case: Case, t_max: float | None = None, cache: str | None = None) -> dict[str, float]:
+    """What the best possible test could see: the log-likelihood ratio of the case's sensor data
+    under a filter that runs the truth's own model against the nominal filter, over the first
+    ``t_max`` s (default: 10 s after the excitation). By the Neyman-Pearson lemma no test of the
+    nominal filter's innovations, knowing the effect exactly, can do better; a log LR of a few
+    units cannot be told from chance at one false alarm per hour (about 36 000 evaluations, so a
+    threshold near log(36 000) = 10.5). Only effects a filter's model can carry: stateless
+    injected effects and the parameter perturbations (not the actuator lag)."""
+    if case.truth in STATEFUL or case.truth in LAGS or case.truth == "clean":
+        raise ValueError(f"no filter model carries the truth {case.truth!r}")
+    cfg = load_config()
+    rec = recording(case, cache=cache)
+    if t_max is None:
+        t_max = {"impulse": 8.0, "sweep": 10.0}[case.scenario.split("_")[0]]
+    truth, _ = truth_model(cfg, case.truth, case.corner)
+    nominal = _loglik(CornerModel(cfg.corner(case.corner)), rec, t_max)
+    oracle = _loglik(truth, rec, t_max)
+
+    def ll(a: np.ndarray) -> float:
+        ok = np.isfinite(a[:, 1]) & np.isfinite(a[:, 2]) & (a[:, 2] > 0)
+        return float(-0.5 * np.sum(a[ok, 1] + np.log(2.0 * np.pi * a[ok, 2])))
+    return {"log_lr": ll(oracle) - ll(nominal), "updates_nominal": float(len(nominal)),
+            "updates_oracle": float(len(oracle)), "t_max": float(t_max)}
