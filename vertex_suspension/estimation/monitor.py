@@ -23,6 +23,12 @@ does not change the load cell's measurement model.
 What it can see (measured, docs/estimator_robustness.md): where a load cell is fitted, its
 innovations reveal member and geometry errors; the encoder's innovations alone reveal almost
 nothing, because the wheel-torque and offset states absorb a model error within a few samples.
+That is mostly a limit of the data, not of these two tests: on the corner without a load cell
+a filter that runs the truth's own model explains the encoder data of most injected effects
+barely better than the nominal filter, or worse (the log-likelihood ratio of
+:func:`~vertex_suspension.sim.robustness.oracle_log_lr` over 10 s, the most any test could
+see, against about 10 for one false alarm per hour); the progressive bushing is the exception
+a test that knows its signature (a parallel model) could see.
 The level is OK below ``warn_z``, WARN above it, and ERROR above
 ``error_z`` for ``error_after`` consecutive evaluations; it returns from ERROR to OK only
 after ``clear_after`` evaluations below ``warn_z`` (hysteresis). Thresholds are set for at
