@@ -33,7 +33,7 @@ EXCITATION_S = {"impulse": 2.0, "sweep": 0.0}
 
 def detected(r) -> bool:
     """A first ERROR within 10 s of the excitation (the impulse at 2 s, the sweep's start)."""
-    return math.isfinite(r.first_alarm) and r.first_alarm - EXCITATION_S[r.case.scenario] <= 10.0
+    return bool(math.isfinite(r.first_alarm) and r.first_alarm - EXCITATION_S[r.case.scenario] <= 10.0)
 
 
 def detection(results) -> tuple[float, int, int]:
@@ -176,7 +176,7 @@ def main() -> int:
            "monitor_false_alarms_per_hour": fa, "monitor_clean_hours": hours, "monitor_clean_alarms": alarms,
            "monitor_clean_alarms_per_scenario": fa_per, "monitor_detection_per_effect": detection_table(after),
            "matrix_s": time.perf_counter() - t0, "synthetic": True}
-    print(json.dumps(out))
+    print(json.dumps(out, default=float))
     if a.markdown:
         Path(a.markdown).write_text("## before (nominal filter)\n\n" + R.markdown(before)
                                     + "\n\n## after (consider term + monitor)\n\n" + R.markdown(after) + "\n")
