@@ -58,13 +58,14 @@ def detection_table(results) -> dict[str, dict[str, str]]:
     return {e: {c: f"{h}/{n}" for c, (h, n) in row.items()} for e, row in out.items()}
 
 
-def false_alarms(minutes: float, workers: int, corners=CORNER_NAMES, honesty: R.Honesty = AFTER
+def false_alarms(minutes: float, workers: int, corners=CORNER_NAMES, honesty: R.Honesty = AFTER,
+                 first_seed: int = 1, scenarios: tuple[str, ...] = R.SCENARIOS + R.TERRAIN_SCENARIOS
                  ) -> tuple[float, float, int, dict]:
     """Clean-model runs until ``minutes`` of data, each corner, new seeds: impulses and sweeps,
     with and without a terrain torque the filter does not run (``*_terrain``, the harder
     half). Returns the rate per hour, the hours, the alarms and the alarms per scenario."""
-    scen = R.SCENARIOS + R.TERRAIN_SCENARIOS
-    cases, total, seed = [], 0.0, 1
+    scen = tuple(scenarios)
+    cases, total, seed = [], 0.0, first_seed
     while total < minutes * 60.0:
         for c in corners:
             for s in scen:
@@ -143,8 +144,18 @@ def main() -> int:
                     help="keep the recordings (pickles) in this directory: a second run skips the simulations")
     ap.add_argument("--oracle", action="store_true",
                     help="only the Neyman-Pearson bound per stateless effect (--corners, --stream)")
+    ap.add_argument("--false-alarms-only", action="store_true",
+                    help="only the false-alarm rate: --clean-minutes of terrain data from --first-seed")
+    ap.add_argument("--first-seed", type=int, default=1)
     a = ap.parse_args()
     cache = a.cache or None
+    if a.false_alarms_only:
+        fa, hours, alarms, per = false_alarms(a.clean_minutes, a.workers, tuple(a.corners.split(",")),
+                                              first_seed=a.first_seed, scenarios=R.TERRAIN_SCENARIOS)
+        print(json.dumps({"monitor_false_alarms_per_hour": fa, "monitor_clean_hours": hours,
+                          "monitor_clean_alarms": alarms, "per_scenario": per, "first_seed": a.first_seed,
+                          "synthetic": True}))
+        return 0
     if a.oracle:
         print(json.dumps(oracle(tuple(a.corners.split(",")), a.workers, cache, a.stream)))
         return 0
