@@ -4,9 +4,9 @@
 the first frame until the corner's actuator margin is valid (and stays valid for the next
 second); ``startup_coverage``: the share of those first-valid-second samples whose actuator
 force lies within 2 sigma of the truth; ``fr_offset_coverage_last_s``: the load-cell corner's
-offset within 2 sigma in the last second of each bag (the worst bag). ``--params`` picks the
-node parameters (defaults: the node's; the figure in ``BENCHMARKS`` is with the rest prior,
-the monitor and the consider term on).
+offset within 2 sigma in the last second of each bag (the worst bag). The node's default
+parameters unless ``--rest-prior`` (``rest_prior_s``, 0: off) or ``--honest`` (monitor and
+consider term on) say otherwise; the figure in ``BENCHMARKS`` is with the defaults.
 """
 from __future__ import annotations
 
@@ -55,18 +55,18 @@ def measure(params: dict, bags=BAGS) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--honest", action="store_true", help="model_monitor and consider_parameters on")
-    ap.add_argument("--rest-prior", type=float, default=0.0, help="rest_prior_s [s]")
+    ap.add_argument("--rest-prior", type=float, default=None, help="rest_prior_s [s] (default: the node's)")
     a = ap.parse_args()
     p = node_params.defaults()
     if a.honest:
         p.update(model_monitor=True, consider_parameters=True)
-    p["rest_prior_s"] = a.rest_prior
+    if a.rest_prior is not None:
+        p["rest_prior_s"] = a.rest_prior
     print(json.dumps(measure(p)))
     return 0
 
 
-BENCHMARKS = {"startup_valid_s": lambda: measure({**node_params.defaults(), "rest_prior_s": 1.0, "model_monitor": True,
-                                                  "consider_parameters": True})["startup_valid_s"]}
+BENCHMARKS = {"startup_valid_s": lambda: measure(node_params.defaults())["startup_valid_s"]}
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -57,8 +57,8 @@
     max_force_sigma: 1334.46648457815
     # sag margin invalid above this uncertainty [N m] (1.0 .. 1000000.0)
     max_moment_sigma: 372.84993579113507
-    # after a (re)start, while a corner is still, the wheel torque is assumed 0 +- 100 N m for this long, so that the drive's offset is learned at once (0: off) [s] (0.0 .. 60.0)
-    rest_prior_s: 0.0
+    # after a (re)start, while the data say a corner is at rest (encoder within a count and the drive still over 0.5 s), the wheel torque is taken as 0 +- 200 N m for this long, so that the drive's offset is learned at once; a steady torque at rest (a slope) breaks the assumption (0: off) [s] (0.0 .. 60.0)
+    rest_prior_s: 1.0
     # model-gap monitor: windowed NIS and whiteness tests of the innovations; /diagnostics and c/model_consistency; phi, forces and margins invalid while inconsistent [-]
     model_monitor: false
     # add the uncertain-parameter (consider) term to the one-sigma of phi, the forces, the wheel load and the offset [-]

@@ -270,6 +270,26 @@ class NumpyCorner:
         return True
 
 
+def offset_quantisation_sigma(model: CornerModel, n: int = 25) -> tuple[Array, Array]:
+    """The one-sigma the drive's offset cannot get below at rest, tabulated over the travel:
+    (angles [rad], sigma [m]).
+
+    At rest the offset is read from the swingarm angle (the strap holds the SEE, so the arm
+    follows the drive's length, or the load cell fixes the member's length): b = d - d(theta).
+    The encoder's quantisation error is then the *same* at every sample, a bias that the
+    filter's white-noise model of it (LSB^2/12 per sample) averages away. The offset's reported
+    one-sigma therefore includes |dd/dtheta| LSB / sqrt(12), the angle's quantisation mapped
+    through the kinematics (a Schmidt consider term for a static error nobody estimates;
+    while the arm moves it is pessimistic). Measured on the bundled bags: without it the load-cell
+    corner's offset was 4.8 sigma off (0 % within 2 sigma in the last second of impulse_02)."""
+    lo, hi = model.params.rover.swingarm_range
+    th = np.linspace(lo, hi, n)
+    h = 1e-4
+    dd = (np.asarray(model.geometry.actuator_length(th + h, 0.0)[0], float)
+          - np.asarray(model.geometry.actuator_length(th - h, 0.0)[0], float)) / (2.0 * h)
+    return th, np.abs(dd) * ENCODER_LSB / math.sqrt(12.0)
+
+
 class CornerEstimator:
     """Filter one corner from its encoder, actuator and (optional) load-cell samples.
 

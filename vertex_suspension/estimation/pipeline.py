@@ -42,15 +42,24 @@ class PipelineSettings:
     #: the model-gap monitor (:mod:`.monitor`); None: off. While it reports ERROR the corner's
     #: estimates are flagged invalid (``CornerEstimate.valid``, reason "model inconsistent")
     monitor: MonitorSettings | None = None
-    #: start-up rest prior: for this long after the filter (re)starts, while the corner is
-    #: quiet (|theta_dot| below ``rest_rate``), the wheel torque is also told to be
-    #: 0 +- ``rest_tau_sigma`` (a pseudo-measurement), as a careful engineer assumes at rest;
-    #: it lets the drive's offset be learned in a second instead of 3-8 s. An assumption: where
-    #: a torque acts at rest (a slope, the Monte-Carlo truth's terrain) it makes the offset
-    #: valid and wrong (measured: NEES 0 % in band), so it is off by default. 0: off
-    rest_prior_s: float = 0.0
-    rest_tau_sigma: float = 100.0        #: N m
+    #: start-up rest prior: for ``rest_prior_s`` after the filter (re)starts, while the data
+    #: say the corner is at rest, the wheel torque is also told to be 0 +- ``rest_tau_sigma``
+    #: (a gated pseudo-measurement), so that the drive's offset is learned in a fraction of a
+    #: second instead of 3-8 s (at rest the torque prior and the offset explain the same angle).
+    #: "At rest" is read from the data, not assumed: the last ``rest_window`` of accepted encoder
+    #: samples span at most ``rest_span`` (in encoder counts), the drive's reports over that
+    #: window do not move by more than ``rest_stroke``, and the filter's rate is below
+    #: ``rest_rate``. A fluctuating torque moves the arm by tens of counts in that window
+    #: (the Monte-Carlo truth), so the prior is not applied there; a *steady* torque at rest
+    #: (standing on a slope) cannot be told from none by the data, and is the assumption's
+    #: limit (documented). Once the window is over the filter goes on from the posterior the
+    #: pseudo-measurements left (the torque's variance grows back by its process noise). 0: off
+    rest_prior_s: float = 1.0
+    rest_tau_sigma: float = 200.0        #: N m
     rest_rate: float = 0.02              #: rad/s
+    rest_window: float = 0.5             #: s of stillness before the prior is applied
+    rest_span: float = 1.0               #: encoder counts (LSB) the still window may span
+    rest_stroke: float = 0.0005          #: m the drive's reported length may move in that window
     #: held-value gate (:meth:`CornerPipeline._held`): an encoder value that repeats while the
     #: corner filter says the arm moved more than this over the repeats (its rate less two
     #: sigmas, and its prediction from before the value came) is a held value: it and its
@@ -112,6 +121,10 @@ class CornerPipeline:
         #: impulse, which no extrapolation of the channel alone does)
         self.guards = {"actuator": make_channel_guard("actuator")}
         self.stuck = {"encoder": HeldWhileDriven(), "load_cell": StuckDetector(0.1)}
+        #: the start-up rest detector: the accepted encoder samples of the last rest_window
+        self._rest: deque[tuple[float, float]] = deque()
+        self._rest_start: float | None = None     #: time the filter (re)started
+        self._rest_gaps = 0                       #: the filter's gap re-initialisations seen
 
     def set_model(self, model: CornerModel) -> None:
         """Swap the corner model (e.g. a new load share) keeping the filter state."""
@@ -189,15 +202,37 @@ class CornerPipeline:
             self.monitor.observe(self.estimator, "load_cell", t, used)
         self.counts["load_cell:used" if used else "load_cell:rejected:gate or not ready"] += 1
 
-    def _rest_prior(self, t: float) -> None:
+    def still(self, t: float) -> bool:
+        """The data say the corner is at rest at t (see :class:`PipelineSettings`): the accepted
+        encoder samples of the last ``rest_window`` span at most ``rest_span`` counts, the
+        drive's reports over it move at most ``rest_stroke``, and the filter's rate is small."""
+        s, w = self.settings, self._rest
+        if not w or t - w[0][0] < s.rest_window - 1e-9 or abs(float(self.estimator.ufilter.x[1])) > s.rest_rate:
+            return False
+        th = [x for _, x in w]
+        if max(th) - min(th) > (s.rest_span + 0.5) * ENCODER_LSB:
+            return False
+        ts, ds, _ = self.estimator.actuator.reports()
+        recent = [d for tt, d in zip(ts, ds) if tt >= w[0][0] - 0.05]
+        return bool(recent) and max(recent) - min(recent) <= s.rest_stroke
+
+    def _rest_prior(self, t: float, theta: float) -> None:
         """The start-up rest pseudo-measurement tau = 0 (see :class:`PipelineSettings`)."""
         s, est = self.settings, self.estimator
         f = est.ufilter
-        if getattr(est, "_started", None) is None or f.counts.get("reinit:gap", 0) != getattr(est, "_gaps", 0):
-            est._started, est._gaps = t, f.counts.get("reinit:gap", 0)
-        if t - est._started > s.rest_prior_s or abs(float(f.x[1])) > s.rest_rate:
+        gaps = f.counts.get("reinit:gap", 0)
+        if self._rest_start is None or gaps != self._rest_gaps:
+            self._rest_start, self._rest_gaps = t, gaps
+            self._rest.clear()
+        if t - self._rest_start > s.rest_prior_s + s.rest_window:
             return
-        res = f.update_with(np.zeros(1), np.array([[s.rest_tau_sigma**2]]), lambda X: X[:, 2:3], gate=False)
+        w = self._rest
+        w.append((t, theta))
+        while t - w[0][0] > s.rest_window + 1e-9:
+            w.popleft()
+        if not self.still(t):
+            return
+        res = f.update_with(np.zeros(1), np.array([[s.rest_tau_sigma**2]]), lambda X: X[:, 2:3])
         self.counts["encoder:rest prior applied" if res.accepted else "encoder:rest prior rejected"] += 1
 
     def _held(self, t: float, x: float) -> str:
@@ -342,7 +377,7 @@ class CornerPipeline:
             if self.monitor is not None:
                 self.monitor.observe(self.estimator, "encoder", r.t, used)
             if self.settings.rest_prior_s > 0.0 and used:
-                self._rest_prior(r.t)
+                self._rest_prior(r.t, r.x)
             if not estimates:
                 continue
             est = self.estimator.estimate()

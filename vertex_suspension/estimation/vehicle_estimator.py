@@ -30,6 +30,7 @@ from ..model.params import VertexConfig
 from . import admission as A
 from . import frames as F
 from .consider import CONSIDER_OUTPUTS, ConsiderSettings, ConsiderTable
+from .corner import offset_quantisation_sigma
 from .margins import MARGINS, MarginSettings, margin_limits
 from .pipeline import CornerPipeline, PipelineSettings
 from .vehicle import VehicleGeometry
@@ -120,6 +121,9 @@ class VehicleEstimator:
         self._lo, self._hi, self._corner_of = A.bounds_table(self._plaus, cs, layout)
         self._consider = ({c: ConsiderTable.build(self.pipelines[c].model, self.settings.consider) for c in cs}
                           if self.settings.consider is not None else None)
+        #: the offset's floor from the rest angle's quantisation (:func:`.corner.offset_quantisation_sigma`)
+        self._offset_floor = [offset_quantisation_sigma(self.pipelines[c].model) for c in cs]
+        self._offset_at = self._dest[:, F.ROW.index("actuator_offset")].tolist()
 
     def reset(self, reason: str = "requested") -> None:
         self.counts[f"reset:{reason}"] += 1
@@ -331,6 +335,10 @@ class VehicleEstimator:
                 VALID[self._corner_of == j] = False
                 self.counts[f"{self.corner_names[j]}:outputs invalid:implausible"] += 1
             has = [(c, j) for c, j in has if VALID[self._theta_at[j]]]
+        for j, (th_grid, floor) in enumerate(self._offset_floor):
+            k, th = self._offset_at[j], V[self._theta_at[j]]
+            if th == th:                                  # finite theta: the offset's floor at it
+                SG[k] = math.hypot(SG[k], float(np.interp(th, th_grid, floor)))
         monitored = self.settings.pipeline.monitor is not None
         if self._consider is not None or monitored:
             self._honesty(V, SG, VALID)

@@ -80,9 +80,10 @@ PARAMETERS: tuple[Param, ...] = (
           "uncertainty", 1.0, 1.0e6),
     Param("max_moment_sigma", float(3300.0 * u.IN_LBF), "N m", "sag margin invalid above this "
           "uncertainty", 1.0, 1.0e6),
-    Param("rest_prior_s", 0.0, "s", "after a (re)start, while a corner is still, the wheel torque is "
-          "assumed 0 +- 100 N m for this long, so that the drive's offset is learned at once (0: off)",
-          0.0, 60.0),
+    Param("rest_prior_s", 1.0, "s", "after a (re)start, while the data say a corner is at rest (encoder "
+          "within a count and the drive still over 0.5 s), the wheel torque is taken as 0 +- 200 N m for this "
+          "long, so that the drive's offset is learned at once; a steady torque at rest (a slope) breaks the "
+          "assumption (0: off)", 0.0, 60.0),
     Param("model_monitor", False, "-", "model-gap monitor: windowed NIS and whiteness tests of the "
           "innovations; /diagnostics and c/model_consistency; phi, forces and margins invalid while "
           "inconsistent"),

@@ -45,11 +45,12 @@ def run_events(run: Run) -> list[tuple[int, str, str, Any]]:
                                       msg_class("geometry_msgs/msg/Vector3"))
     Imu, Quaternion = msg_class(M.IMU), msg_class("geometry_msgs/msg/Quaternion")
     recs = run.recordings
+    corners = [c for c in CORNER_NAMES if c in recs]      # a run may simulate some corners only
     ev: list[tuple[int, int, str, str, Any]] = []
 
     def grouped(stream: str, times: dict[str, np.ndarray]) -> dict[int, list[tuple[str, int]]]:
         out: dict[int, list[tuple[str, int]]] = {}
-        for c in CORNER_NAMES:
+        for c in corners:
             for i, ns in enumerate(_ns(times[c])):
                 out.setdefault(int(ns), []).append((c, i))
         return out
@@ -88,12 +89,12 @@ def run_events(run: Run) -> list[tuple[int, str, str, Any]]:
                   linear_acceleration_covariance=unknown)
         ev.append((int(ns) + LOG_DELAY_NS["imu"], order["imu"], M.IMU_TOPIC, M.IMU, msg))
     # ground truth in the output layout
-    tt = recs["fr"].truth["t"]
+    tt = recs[corners[0]].truth["t"]
     for topic, qs in (("estimates", STATE_QUANTITIES), ("forces", FORCE_QUANTITIES)):
-        names = [f"{c}/{q}" for c in CORNER_NAMES for q in qs]
+        names = [f"{c}/{q}" for c in corners for q in qs]
         # stored at float32 precision (7 significant digits, far below any estimation error):
         # full float64 noise would not compress and would triple the bags
-        cols = np.column_stack([recs[c].truth[q] for c in CORNER_NAMES for q in qs]).astype(np.float32).astype(float)
+        cols = np.column_stack([recs[c].truth[q] for c in corners for q in qs]).astype(np.float32).astype(float)
         for ns, row in zip(_ns(tt), cols):
             f = M.truth_frame(topic, int(ns), names, row)
             ev.append((int(ns) + LOG_DELAY_NS["truth"], order["truth"], M.TRUTH_TOPICS[topic], M.JOINT_STATE,
@@ -118,7 +119,7 @@ def bag_metadata(run: Run, seed: int, config_text: str, config_name: str, effect
         "seed": str(seed),
         "config": config_name,
         "config_sha256": hashlib.sha256(config_text.encode()).hexdigest(),
-        "corners": ",".join(CORNER_NAMES),
+        "corners": ",".join(c for c in CORNER_NAMES if c in run.recordings),
         "load_cells": ",".join(c for c, r in run.recordings.items() if r.load_cell_t is not None),
         "sensors": json.dumps(r0.meta["sensors"], sort_keys=True),
         "t0_ns": str(T0_NS),
