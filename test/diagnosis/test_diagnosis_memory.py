@@ -2,6 +2,8 @@
 its independence from the injected stiction. All data here are SYNTHETIC."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -143,7 +145,7 @@ def test_sweep_channel_advances_the_state_in_time_order(fr):
     assert np.allclose(both[0]["qs"], alone[0]["qs"])
 
 
-def _run(fr, theta0=np.radians(10.0)) -> Dataset:
+def _run(fr, theta0: float = math.radians(10.0)) -> Dataset:
     t = np.arange(0.0, 2.5, 0.01)
     return Dataset([], [ImpulseRun("SYNTHETIC run", t, np.full(t.size, theta0), theta0, 0.3, 1e-3,
                                    synthetic=True)])

@@ -26,7 +26,8 @@ BAGS = Path(__file__).resolve().parents[2] / "bags"
 @pytest.fixture(scope="module")
 def replays():
     # impulse_02: the bag where the load-cell corner's offset was 0 % within 2 sigma
-    return {b: run_replay([str(BAGS / b)], node_params.defaults(), progress=False) for b in ("impulse_00", "impulse_02")}
+    return {b: run_replay([str(BAGS / b)], node_params.defaults(), progress=False)
+            for b in ("impulse_00", "impulse_02")}
 
 
 def _first_valid_s(res, corner: str) -> tuple[float, int]:
