@@ -179,3 +179,26 @@ def test_too_many_entries_rejected(config):
     ve.swingarm(T0, ["fr"] * n, [0.1] * n)
     assert ve.counts["swingarm:rejected:too many entries"] == 1
     assert ve.ledger.as_dict()["swingarm"]["rejected"] == {"rejected: malformed arrays": 1}
+
+
+def test_samples_the_filter_does_not_take_do_not_refresh_staleness(config, recs):
+    """Encoder and load-cell samples that reach the corner filter before it can start (no drive
+    data yet: ``not ready``) are counted and leave the staleness clock alone; once the filter
+    runs, the clock is the stamp of the last sample it took."""
+    from vertex_suspension.estimation.pipeline import CornerPipeline
+
+    r = recs["fr"]
+    pipe = CornerPipeline(CornerModel(config.corner("fr")))
+    pipe.encoder_log = []
+    for k in range(30):
+        pipe.push_load_cell(r.encoder_t[k], r.load_cell_force[k])
+        pipe.push_encoder(r.encoder_t[k], r.encoder_theta[k])
+    assert pipe.counts["encoder:rejected:not ready"] > 0 and pipe.counts["encoder:used"] == 0
+    assert pipe.accepted_t["encoder"] is None and pipe.accepted_t["load_cell"] is None
+    for k in range(30, 200):
+        pipe.push_actuator(r.actuator_t[k], r.actuator_d[k])
+        pipe.push_load_cell(r.encoder_t[k], r.load_cell_force[k])
+        pipe.push_encoder(r.encoder_t[k], r.encoder_theta[k])
+    used = [t for t, o in pipe.encoder_log if o == "used"]
+    assert used and pipe.accepted_t["encoder"] == used[-1]
+    assert pipe.counts["load_cell:used"] > 0 and pipe.accepted_t["load_cell"] is not None

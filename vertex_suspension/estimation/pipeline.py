@@ -197,7 +197,8 @@ class CornerPipeline:
             self.counts["load_cell:rejected:older than the filter"] += 1
             return
         used = self.estimator.add_load_cell(t, f)
-        self.accepted_t["load_cell"] = t
+        if used:                 # staleness follows the samples the filter took, not the rest
+            self.accepted_t["load_cell"] = t
         if self.monitor is not None:
             self.monitor.observe(self.estimator, "load_cell", t, used)
         self.counts["load_cell:used" if used else "load_cell:rejected:gate or not ready"] += 1
@@ -367,7 +368,8 @@ class CornerPipeline:
             f = self.estimator.ufilter
             gated = f.counts.get("rejected:innovation gate", 0)
             used = self.estimator.add_encoder(r.t, r.x, r.v)
-            self.accepted_t["encoder"] = r.t
+            if used:
+                self.accepted_t["encoder"] = r.t
             if used:
                 self._encoder_outcome(r.t, "used")
             elif f.counts.get("rejected:innovation gate", 0) > gated:
