@@ -53,3 +53,88 @@ def diagnose_l14_s() -> float:
 
 
 BENCHMARKS = {"diagnose_s": diagnose_s, "diagnose_l14_s": diagnose_l14_s}
+
+
+# ---------------------------------------------------------------------------------------------
+# A blind-test trial (issue 14): the speed target and the answers it must not change
+# ---------------------------------------------------------------------------------------------
+#: fixed trials of the default protocol (60 s + 50 s sweeps, 3 + 3 impulse runs; SYNTHETIC):
+#: single effects, a pair and an effect-free one, with their seeds
+FIXED_TRIALS = ((["friction"], 101), (["encoder_scale"], 102), (["spring", "friction"], 103), ([], 104),
+                (["mass", "time_skew"], 105))
+
+
+def trial_answers(trials=FIXED_TRIALS, small: bool = False) -> list[dict]:
+    """Run the fixed trials; per trial its wall time and its answers (selection, verdict,
+    held-out reduction, the final fit's global parameters and sigma, the top single scores),
+    read from the diagnosis itself so that any version of the code can be compared."""
+    import numpy as np
+    from vertex_suspension.diagnosis import blindtest as B
+    from vertex_suspension.diagnosis import generate as G
+    p = load_config().corner("fr")
+    out = []
+    for spec, seed in trials:
+        t0 = time.perf_counter()
+        proto = {"train": G.SMALL_TRAIN, "hold": G.SMALL_HOLDOUT} if small else {}
+        r = B.trial(list(spec), seed, B.default_settings(params=p, keep=True, **proto))
+        wall = time.perf_counter() - t0
+        d = r["_diagnosis"]
+        par, sd = {}, {}
+        if d.final is not None:
+            pr, x = d.final.train.problem, d.final.train.x
+            for i, nm in enumerate(pr.names):
+                if pr.kind[i] == -1:
+                    par[nm] = float(x[i])
+                    if d.final.cov is not None and np.isfinite(d.final.cov[i, i]):
+                        sd[nm] = float(np.sqrt(abs(d.final.cov[i, i])))
+        out.append({"effects": list(spec), "seed": seed, "wall_s": wall, "generate_s": r["generate_s"],
+                    "selected": r["selected"], "verdict": r["verdict"],
+                    "holdout_reduction": r["holdout_reduction"], "parameters": par, "sigma": sd,
+                    "scores": {n: float(f.score) for n, f in d.singles.items() if f.holdout is not None},
+                    "timing": dict(d.timing)})
+    return out
+
+
+def compare_answers(ref: list[dict], new: list[dict], rel: float = 0.05) -> list[str]:
+    """Where two runs of the fixed trials disagree: another selection or verdict, a final
+    parameter moved by more than ``rel`` of its reference value or more than one reference
+    sigma (whichever is larger), a held-out reduction changed by more than 0.03."""
+    diffs = []
+    for a, b in zip(ref, new):
+        tag = f"{'+'.join(a['effects']) or 'none'} (seed {a['seed']})"
+        if sorted(a["selected"]) != sorted(b["selected"]) or a["verdict"] != b["verdict"]:
+            diffs.append(f"{tag}: {a['selected']} / {a['verdict']} -> {b['selected']} / {b['verdict']}")
+            continue
+        if abs(a["holdout_reduction"] - b["holdout_reduction"]) > 0.03:
+            diffs.append(f"{tag}: held-out reduction {a['holdout_reduction']:.3f} -> {b['holdout_reduction']:.3f}")
+        for nm, v in a["parameters"].items():
+            w = b["parameters"].get(nm)
+            tol = max(rel * abs(v), a["sigma"].get(nm, 0.0))
+            if w is None or abs(w - v) > tol:
+                diffs.append(f"{tag}: {nm} {v:.5g} -> {w if w is None else f'{w:.5g}'} (tolerance {tol:.3g})")
+    return diffs
+
+
+def blindtest_trial_s_median() -> float:
+    """Median wall time [s] of one blind-test trial (generation + diagnosis), default protocol,
+    over the fixed trials. With ``BENCH_BLINDTEST_OUT`` set, the answers are written there (JSON),
+    and with ``BENCH_BLINDTEST_REF`` set they are compared with that file's and the
+    differences printed. ``BENCH_BLINDTEST_TRIALS=i,j,...`` runs only those of the fixed trials,
+    ``BENCH_BLINDTEST_SMALL=1`` the short protocol (for a quick comparison on a loaded machine)."""
+    import json
+    import os
+    import statistics
+    pick = os.environ.get("BENCH_BLINDTEST_TRIALS")
+    trials = [FIXED_TRIALS[int(i)] for i in pick.split(",")] if pick else FIXED_TRIALS
+    res = trial_answers(trials, small=os.environ.get("BENCH_BLINDTEST_SMALL") == "1")
+    if os.environ.get("BENCH_BLINDTEST_OUT"):
+        Path(os.environ["BENCH_BLINDTEST_OUT"]).write_text(json.dumps(res, indent=1))
+    if os.environ.get("BENCH_BLINDTEST_REF"):
+        ref = json.loads(Path(os.environ["BENCH_BLINDTEST_REF"]).read_text())
+        diffs = compare_answers(ref, res)
+        print(f"answers against {os.environ['BENCH_BLINDTEST_REF']}: "
+              + ("the same within tolerance" if not diffs else "; ".join(diffs)), flush=True)
+    return statistics.median(r["wall_s"] for r in res)
+
+
+BENCHMARKS["blindtest_trial_s_median"] = blindtest_trial_s_median

@@ -86,3 +86,62 @@ def test_small_blind_test_and_no_gap_on_effect_free_data(fr, tmp_path):
     for c in rep["candidates"]:
         assert {"name", "parameters", "train_rmse", "holdout_rmse", "holdout_reduction", "score"} <= set(c)
         assert c["score"] < 25.0
+
+
+# ---------------------------------------------------------------------------------------------
+# The speed-ups must not change what the evaluator computes
+# ---------------------------------------------------------------------------------------------
+def _items(ev, lib, rng, per=2):
+    from vertex_suspension.diagnosis.model import Item
+    items = []
+    for n in lib:
+        pr = ev.problem([n])
+        for _ in range(per):
+            x = pr.null.copy()
+            g = pr.kind == -1
+            x[g] = pr.null[g] + (pr.hi[g] - pr.lo[g]) * rng.uniform(-0.05, 0.05, g.sum())
+            items.append(Item(pr, np.clip(x, pr.lo, pr.hi), False, list(range(ev.R))))
+    return items
+
+
+def test_skipping_the_rest_before_the_impulse_changes_no_residual(fr, monkeypatch):
+    """Every candidate at random parameters: the residuals of the impulse runs with the
+    verified rest before the impulse skipped equal those of the full integration (SYNTHETIC
+    runs); the skip is taken for these memoryless candidates."""
+    from vertex_suspension.diagnosis import model as M
+    from vertex_suspension.diagnosis.engine import library
+    lib = library()
+    ev = M.Evaluator(fr, G.generate(fr, None, G.SMALL_HOLDOUT, 5), lib)
+    items = _items(ev, lib, np.random.default_rng(0), per=1)
+    taken = []
+    orig = M._rest_steps
+    monkeypatch.setattr(M, "_rest_steps", lambda *a: taken.append(orig(*a)) or taken[-1])
+    fast = ev.evaluate(items)
+    assert taken and min(taken) > 10
+    monkeypatch.setattr(M, "REST_ACC", -1.0)          # never at rest: the full integration
+    full = ev.evaluate(items)
+    for a, b in zip(fast, full):
+        for r in range(ev.R):
+            assert np.max(np.abs(a["runs"][r] - b["runs"][r])) < 1e-8
+
+
+def test_a_time_dependent_law_is_integrated_from_the_start(fr):
+    """A law that acts before the impulse (a torque growing with time) fails the rest check,
+    so the batch is integrated from t = 0."""
+    from vertex_suspension.diagnosis import model as M
+    from vertex_suspension.model.dynamics import CornerModel, Inputs
+    from vertex_suspension.model.elements import ForceElement
+
+    class Creep(ForceElement):
+        def generalized_force(self, k):
+            return 5.0 * np.asarray(k.t) * np.ones_like(k.theta)
+
+    m = CornerModel(fr.replace(load_cell=False))
+    th = np.array([0.2])
+    d = m.geometry.actuator_length(th, np.zeros(1))[0]
+    d = M.Evaluator._solve_d(m, th, d)
+    inp = Inputs(lambda t: (d, np.zeros_like(d)), lambda t: 0.0)
+    t_arr = np.arange(100) * 0.01
+    assert M._rest_steps(m, inp, th, t_arr, 0.5) > 10
+    mc = CornerModel(fr.replace(load_cell=False), extra=[Creep()])
+    assert M._rest_steps(mc, inp, th, t_arr, 0.5) == 0

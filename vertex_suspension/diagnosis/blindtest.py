@@ -84,8 +84,7 @@ def trial(spec: Mapping | Sequence[str], seed: int, settings: Mapping) -> dict:
     truth = [(n, draw(n, rng, level)) for n in labels]
     s1, s2 = (int(x) for x in rng.integers(0, 2**31, 2))
     t0 = time.perf_counter()
-    tr = G.generate(p, truth or None, st["train"], s1)
-    ho = G.generate(p, truth or None, st["hold"], s2)
+    tr, ho = G.generate_many(p, truth or None, [(st["train"], s1), (st["hold"], s2)])
     t_gen = time.perf_counter() - t0
     # ---- the diagnosis sees only tr and ho -------------------------------------------------
     d = diagnose(p, tr, ho, effects=st["effects"], progress=False, seed=s1 % 1000)

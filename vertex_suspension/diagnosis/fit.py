@@ -127,6 +127,27 @@ def _step(st: FitState) -> np.ndarray:
     return np.clip(x + delta, p.lo, p.hi)
 
 
+def converged(st: FitState, rtol: float) -> bool:
+    """True when even the undamped Gauss-Newton step, which the linear model at the current
+    point expects to gain the most, would lower the cost by less than ``rtol`` of it: the
+    Levenberg-Marquardt iterations that would follow could only be refused steps (with the
+    damping raised until it gives up) or steps gaining less than ``rtol``, which end the fit
+    anyway. Bounds are ignored, so the expected gain is never too small."""
+    if st.J is None or not np.isfinite(st.cost) or st.cost <= 0:
+        return False
+    F = np.nonzero(st.free)[0]
+    if F.size == 0:
+        return True
+    J, r = st.J[:, F], st.r
+    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(r))):
+        return False
+    sc = np.linalg.norm(J, axis=0)
+    sc[sc <= 0] = 1.0
+    step, *_ = np.linalg.lstsq(J / sc, -r, rcond=1e-10)
+    gain = float(np.sum((J / sc @ step) ** 2))
+    return gain < rtol * st.cost
+
+
 def lockstep_lm(ev: Evaluator, states: list[FitState], max_iter: int = 12, rtol: float = 3e-4,
                 progress: Callable[[], None] | None = None) -> list[FitState]:
     """Fit every state's free parameters (in place)."""
@@ -138,6 +159,9 @@ def lockstep_lm(ev: Evaluator, states: list[FitState], max_iter: int = 12, rtol:
         if not np.isfinite(st.cost):
             st.done = True
     for _ in range(max_iter):
+        for s in states:
+            if not s.done and converged(s, rtol):
+                s.done = True
         active = [s for s in states if not s.done]
         if not active:
             break

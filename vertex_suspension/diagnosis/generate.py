@@ -96,32 +96,107 @@ def _capacity(model: CornerModel) -> float:
     return float(cap)
 
 
-def simulate_impulses(model: CornerModel, angles_deg: Sequence[float], magnitudes, durations,
-                      rng: np.random.Generator, pre: float = 1.0, post: float = 2.8) -> tuple[Trajectory, dict]:
-    """All impulse runs of a protocol in one batched integration."""
+def _impulse_starts(model: CornerModel, angles_deg: Sequence[float], rng: np.random.Generator,
+                    pre: float) -> dict:
+    """Actuator lengths, start angles and onsets of a protocol's impulse runs (the random draws
+    in their order: the stuck offsets of a stateful rover, then the onsets)."""
     g = model.geometry
     d = np.array([float(g.actuator_length(np.radians(a), 0.0)[0]) for a in angles_deg])
     th_eq = np.array([equilibrium(model, di) for di in d])
     th0 = th_eq.copy()
-    stateful = stateful_elements(model)
-    if stateful:
+    if stateful_elements(model):
         cap = _capacity(model)
         k = np.array([_static_stiffness(model, t, di) for t, di in zip(th_eq, d)])
-        offset = rng.uniform(-0.8, 0.8, d.size) * cap / k
-        th0 = th_eq + offset
+        th0 = th_eq + rng.uniform(-0.8, 0.8, d.size) * cap / k
+    onset = pre + rng.uniform(-0.05, 0.05, d.size)
+    return {"d": d, "theta_eq": th_eq, "theta0": th0, "onset": onset}
+
+
+def _integrate_impulses(model: CornerModel, info: dict, magnitudes, durations, t_end: float) -> Trajectory:
+    d, th0, onset = info["d"], info["theta0"], info["onset"]
+    stateful = stateful_elements(model)
+    if stateful:
         q_other = model.generalized_force(model.snapshot(th0, np.zeros_like(th0), d, np.zeros_like(d)))
         for e in stateful:
             e.initial_torque = -q_other
-    onset = pre + rng.uniform(-0.05, 0.05, d.size)
     inputs = Inputs(lambda t: (d, np.zeros_like(d)), pulse(np.asarray(magnitudes), np.asarray(durations), onset))
-    sub = 10 if stateful else 4
-    traj = simulate(model, inputs, th0, 0.0, pre + post + 0.1, dt_out=0.01, substeps=sub)
-    return traj, {"d": d, "theta_eq": th_eq, "theta0": th0, "onset": onset}
+    return simulate(model, inputs, th0, 0.0, t_end, dt_out=0.01, substeps=10 if stateful else 4)
+
+
+def simulate_impulses(model: CornerModel, angles_deg: Sequence[float], magnitudes, durations,
+                      rng: np.random.Generator, pre: float = 1.0, post: float = 2.8) -> tuple[Trajectory, dict]:
+    """All impulse runs of a protocol in one batched integration."""
+    info = _impulse_starts(model, angles_deg, rng, pre)
+    return _integrate_impulses(model, info, magnitudes, durations, pre + post + 0.1), info
 
 
 def _member(traj: Trajectory, i: int) -> Trajectory:
     return Trajectory(traj.t, traj.theta[:, i], traj.theta_dot[:, i], traj.d[:, i], traj.d_dot[:, i],
                       traj.tau[:, i])
+
+
+def _take(traj: Trajectory, i: int, n: int) -> Trajectory:
+    """Member i of a batched trajectory, its first n samples."""
+    return Trajectory(traj.t[:n], traj.theta[:n, i], traj.theta_dot[:n, i], traj.d[:n, i], traj.d_dot[:n, i],
+                      traj.tau[:n, i])
+
+
+def _n_out(t_end: float, dt_out: float = 0.01) -> int:
+    return int(round(t_end / dt_out)) + 1
+
+
+def generate_many(p: CornerParams, effect, jobs: Sequence[tuple[Protocol, int]],
+                  sensors: SensorModel = SensorModel(), plugins: Sequence[Any] = ()) -> list[Dataset]:
+    """SYNTHETIC data of several protocols of the same rover (e.g. the training and the held-out
+    one), each ``(protocol, seed)`` as :func:`generate` makes it, with the same random draws
+    in the same order: the sweeps of all protocols are integrated as one batch, and so are
+    their impulse runs, so the rover is simulated twice instead of twice per protocol (the
+    integration is member-wise: a member of a batch follows the same steps as alone)."""
+    rngs = [np.random.default_rng(sd) for _, sd in jobs]
+    sens = sensor_model(effect_list(effect), sensors)
+    outs = [Dataset() for _ in jobs]
+    sw = [j for j, (pr, _) in enumerate(jobs) if pr.sweep_cycles > 0]
+    if sw:
+        m_lc = rover(p, effect, True, plugins)
+        scs = {j: sweep_scenario(m_lc, jobs[j][0].sweep_cycles, jobs[j][0].sweep_period,
+                                 jobs[j][0].sweep_range_deg) for j in sw}
+        acts = [scs[j].inputs.actuator for j in sw]
+
+        def actuator(t: float):
+            v = [a(t) for a in acts]
+            return np.array([float(x[0]) for x in v]), np.array([float(x[1]) for x in v])
+        t_end = max(scs[j].duration for j in sw)
+        traj = simulate(m_lc, Inputs(actuator), np.array([scs[j].theta0 for j in sw]), 0.0, t_end,
+                        dt_out=0.01, substeps=2)
+        for i, j in enumerate(sw):
+            pr = jobs[j][0]
+            rec = record(m_lc, scs[j], sens, seed=int(rngs[j].integers(1 << 31)),
+                         traj=_take(traj, i, _n_out(scs[j].duration)))
+            outs[j] = outs[j] + from_recording(rec, name=f"sweep-{pr.sweep_period:.0f}s")
+    im = [j for j, (pr, _) in enumerate(jobs) if len(pr.impulse_angles_deg)]
+    if im:
+        m_see = rover(p, effect, False, plugins)
+        mags, durs, infos = [], [], []
+        for j in im:
+            pr, n = jobs[j][0], len(jobs[j][0].impulse_angles_deg)
+            mags.append(rngs[j].uniform(*pr.magnitude_range, n))
+            durs.append(rngs[j].uniform(*pr.duration_range, n))
+            infos.append(_impulse_starts(m_see, pr.impulse_angles_deg, rngs[j], pr.pre))
+        info = {k: np.concatenate([x[k] for x in infos]) for k in ("d", "theta_eq", "theta0", "onset")}
+        t_end = max(jobs[j][0].pre + jobs[j][0].post + 0.1 for j in im)
+        traj = _integrate_impulses(m_see, info, np.concatenate(mags), np.concatenate(durs), t_end)
+        col = 0
+        for j, inf in zip(im, infos):
+            pr = jobs[j][0]
+            n_out = _n_out(pr.pre + pr.post + 0.1)
+            for i, a in enumerate(pr.impulse_angles_deg):
+                tj = _take(traj, col + i, n_out)
+                sc = Scenario("impulse", tj.t[-1], Inputs(lambda t: (0.0, 0.0)), float(inf["theta0"][i]),
+                              description=f"SYNTHETIC obstacle impulse at {a} deg", params={"theta_deg": a})
+                rec = record(m_see, sc, sens, seed=int(rngs[j].integers(1 << 31)), traj=tj)
+                outs[j] = outs[j] + from_recording(rec, name=f"impulse-{a:g}deg", post=pr.post - 0.3)
+            col += len(pr.impulse_angles_deg)
+    return outs
 
 
 def generate(p: CornerParams, effect, protocol: Protocol,
@@ -130,7 +205,8 @@ def generate(p: CornerParams, effect, protocol: Protocol,
     """SYNTHETIC data of one protocol. ``effect`` = (injected effect name, parameters), a list of
     them, or None; sensor and timing errors (:mod:`sensor_effects`) go into ``sensors``.
     The returned data carry no label of the effect; ``recordings`` (if a list) receives the raw
-    :class:`Recording` objects (for writing bags)."""
+    :class:`Recording` objects (for writing bags). Several protocols of one rover:
+    :func:`generate_many` (one batched simulation for all of them)."""
     rng = np.random.default_rng(seed)
     sensors = sensor_model(effect_list(effect), sensors)
     out = Dataset()

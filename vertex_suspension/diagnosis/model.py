@@ -27,7 +27,7 @@ from ..model.params import CornerParams
 from ..model.plugins import fit_parameters
 from ..model.statics import quasi_static
 from .data import Dataset
-from .generate import pulse
+from .generate import EDGE, pulse
 
 SUBSTEPS = 2          #: RK4 substeps per 10 ms output sample (5 ms step)
 #: resolution of the diagnosis model itself, added in quadrature to the measurement noise:
@@ -166,12 +166,40 @@ def member_force(model: CornerModel, k, n_extra: int) -> np.ndarray:
     return total
 
 
+#: a batch counts as at rest before the impulse when no member's acceleration at its start
+#: state exceeds this [rad/s^2] at any output time before it (over the 1 s before an impulse
+#: that moves the angle by less than 1e-6 rad, 0.6 % of the angle noise floor)
+REST_ACC = 2e-6
+
+
+def _rest_steps(model: CornerModel, inputs: Inputs, th: np.ndarray, t_arr: np.ndarray, rest_until: float) -> int:
+    """How many output samples the batch rests at its start state: 0 unless every member's
+    acceleration at (theta0, 0) stays below ``REST_ACC`` at every output time before
+    ``rest_until`` (then integrating that span would only reproduce theta0). Models with
+    internal states are always integrated."""
+    from ..model.dynamics import stateful_elements
+    n = int(np.searchsorted(t_arr, rest_until, side="right")) - 1
+    if n < 2 or stateful_elements(model):
+        return 0
+    om = np.zeros_like(th)
+    with np.errstate(all="ignore"):
+        for t in t_arr[:n + 1]:
+            d, dd = inputs.actuator(t)
+            acc = model.acceleration(t, th, om, d, dd, inputs.wheel_torque(t))
+            if not np.all(np.abs(acc) < REST_ACC):
+                return 0
+    return n
+
+
 def rk4(model: CornerModel, inputs: Inputs, theta0: np.ndarray, t_end: float, dt_out: float,
-        substeps: int) -> tuple[np.ndarray, np.ndarray]:
+        substeps: int, rest_until: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The reference RK4 of :func:`vertex_suspension.model.dynamics.simulate` for a batch, returning
     only theta; a member that diverges becomes NaN instead of stopping the whole batch.
     Stateful candidates (:mod:`.memory`) are advanced after every step, in time order, with
-    the step's change of angle and its end rate (their torque is held over the step)."""
+    the step's change of angle and its end rate (their torque is held over the step).
+    ``rest_until``: the time before which the inputs leave the batch at rest (the impulse's
+    start); where every member is verified to rest there (:func:`_rest_steps`) and no candidate
+    carries a state, integration starts at the last output sample before it."""
     mem = stateful(model.elements)
     n_out = int(round(t_end / dt_out)) + 1
     h = dt_out / substeps
@@ -184,8 +212,10 @@ def rk4(model: CornerModel, inputs: Inputs, theta0: np.ndarray, t_end: float, dt
         d, dd = inputs.actuator(t)
         return om, model.acceleration(t, th, om, d, dd, inputs.wheel_torque(t))
 
+    i0 = _rest_steps(model, inputs, th, t_arr, rest_until) if rest_until > 0 and not mem else 0
+    out[:i0] = th
     with np.errstate(all="ignore"):
-        for i in range(n_out):
+        for i in range(i0, n_out):
             out[i] = th
             if i == n_out - 1:
                 break
@@ -454,7 +484,8 @@ class Evaluator:
         d = self._solve_d(model, th0, d0, slope0=slope0)
         mag = nuis[:, 0] / nuis[:, 1]
         inputs = Inputs(lambda t: (d, np.zeros_like(d)), pulse(mag, nuis[:, 1], onset))
-        t_out, theta = rk4(model, inputs, th0, self.t_end, 0.01, SUBSTEPS)
+        t_out, theta = rk4(model, inputs, th0, self.t_end, 0.01, SUBSTEPS,
+                           rest_until=float(np.min(onset)) - EDGE if B else 0.0)
         for e in sensors:                         # true -> logged angle
             theta = e.measured_angle(theta)
         out = []
