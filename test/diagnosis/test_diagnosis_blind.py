@@ -145,3 +145,41 @@ def test_a_time_dependent_law_is_integrated_from_the_start(fr):
     assert M._rest_steps(m, inp, th, t_arr, 0.5) > 10
     mc = CornerModel(fr.replace(load_cell=False), extra=[Creep()])
     assert M._rest_steps(mc, inp, th, t_arr, 0.5) == 0
+
+
+def test_generating_two_protocols_in_one_batch_gives_the_same_data(fr):
+    """The blind test's batched generation (training and held-out protocols in one
+    simulation) reproduces the data of the protocols generated one by one (SYNTHETIC), with a
+    stateful rover effect (Dahl friction, stuck starts) and a sensor error injected."""
+    rng = np.random.default_rng(1)
+    truth = [(n, blindtest.draw(n, rng, 0.5)) for n in ("friction", "encoder_scale")]
+    a_pr = G.Protocol(sweep_period=8.0, impulse_angles_deg=(9.5,), post=0.8)
+    b_pr = G.Protocol(sweep_period=6.0, impulse_angles_deg=(3.0, 15.0), post=0.8)
+    one = [G.generate(fr, truth, a_pr, 3), G.generate(fr, truth, b_pr, 4)]
+    both = G.generate_many(fr, truth, [(a_pr, 3), (b_pr, 4)])
+    for x, y in zip(one, both):
+        assert len(x.sweeps) == len(y.sweeps) == 1 and len(x.impulses) == len(y.impulses) > 0
+        for s, q in zip(x.sweeps, y.sweeps):
+            for f in ("t", "theta", "theta_dot", "force"):
+                np.testing.assert_allclose(getattr(q, f), getattr(s, f), rtol=0, atol=1e-9)
+        for r, q in zip(x.impulses, y.impulses):
+            np.testing.assert_allclose(q.t, r.t, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(q.theta, r.theta, rtol=0, atol=1e-9)
+            assert q.theta0 == pytest.approx(r.theta0, abs=1e-9) and q.onset == pytest.approx(r.onset, abs=1e-9)
+
+
+def test_a_fit_is_converged_only_when_no_step_could_gain_its_tolerance():
+    """The stopping rule: a residual the Jacobian's columns can still reduce is not converged;
+    one orthogonal to them (the least-squares optimum) is."""
+    from vertex_suspension.diagnosis.fit import FitState, converged
+    from vertex_suspension.diagnosis.model import Problem
+    pr = Problem([], 0, [])
+    rng = np.random.default_rng(2)
+    J = rng.normal(size=(200, 2))
+    r_opt = rng.normal(size=200)
+    r_opt -= J @ np.linalg.lstsq(J, r_opt, rcond=None)[0]           # orthogonal to the columns
+    st = FitState(pr, np.zeros(2), np.ones(2, bool), blocks=[r_opt], J=J, cost=float(r_opt @ r_opt))
+    assert converged(st, 3e-4)
+    r = r_opt + J @ np.array([0.3, -0.2])
+    st = FitState(pr, np.zeros(2), np.ones(2, bool), blocks=[r], J=J, cost=float(r @ r))
+    assert not converged(st, 3e-4)
