@@ -153,8 +153,8 @@ def test_generating_two_protocols_in_one_batch_gives_the_same_data(fr):
     stateful rover effect (Dahl friction, stuck starts) and a sensor error injected."""
     rng = np.random.default_rng(1)
     truth = [(n, blindtest.draw(n, rng, 0.5)) for n in ("friction", "encoder_scale")]
-    a_pr = G.Protocol(sweep_period=8.0, impulse_angles_deg=(9.5,), post=0.8)
-    b_pr = G.Protocol(sweep_period=6.0, impulse_angles_deg=(3.0, 15.0), post=0.8)
+    a_pr = G.Protocol(sweep_period=8.0, impulse_angles_deg=(9.5,), post=1.5)
+    b_pr = G.Protocol(sweep_period=6.0, impulse_angles_deg=(3.0, 15.0), post=1.4)
     one = [G.generate(fr, truth, a_pr, 3), G.generate(fr, truth, b_pr, 4)]
     both = G.generate_many(fr, truth, [(a_pr, 3), (b_pr, 4)])
     for x, y in zip(one, both):
