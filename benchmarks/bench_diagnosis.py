@@ -8,6 +8,10 @@
 * ``diagnose_l14_s``: the same for chapter 4's case generated in memory (SYNTHETIC): a 300 s
   sweep plus six impulse runs for training, a 100 s sweep plus three runs held out, the L14
   caster-bar geometry injected.
+* ``blindtest_trial_s_median``: one blind-test trial (generation + diagnosis, default protocol,
+  SYNTHETIC), the median over fixed trials; target <= 60 s. ``blindtest_answers_before_speedups.json``
+  holds the answers of trials 2 and 4 (``BENCH_BLINDTEST_TRIALS=2,4``) as the version before the
+  speed-ups (commit a2e07a8) gave them: ``BENCH_BLINDTEST_REF`` compares a run with it.
 """
 from __future__ import annotations
 
