@@ -105,12 +105,13 @@ def _items(ev, lib, rng, per=2):
 
 
 def test_skipping_the_rest_before_the_impulse_changes_no_residual(fr, monkeypatch):
-    """Every candidate at random parameters: the residuals of the impulse runs with the
-    verified rest before the impulse skipped equal those of the full integration (SYNTHETIC
-    runs); the skip is taken for these memoryless candidates."""
+    """Every memoryless candidate at random parameters: the residuals of the impulse runs with
+    the verified rest before the impulse skipped equal those of the full integration (SYNTHETIC
+    runs); the skip is taken for them (a batch holding a candidate with a state is always
+    integrated from the start)."""
     from vertex_suspension.diagnosis import model as M
     from vertex_suspension.diagnosis.engine import library
-    lib = library()
+    lib = {n: s for n, s in library().items() if not getattr(s.cls, "stateful", False)}
     ev = M.Evaluator(fr, G.generate(fr, None, G.SMALL_HOLDOUT, 5), lib)
     items = _items(ev, lib, np.random.default_rng(0), per=1)
     taken = []
