@@ -19,7 +19,8 @@ from vertex_suspension.estimation import fastukf as fk
 from vertex_suspension.estimation import frames
 from vertex_suspension.estimation.corner import CornerEstimator, EstimatorSettings, NumpyCorner
 from vertex_suspension.estimation.margins import MarginSettings, margin_limits
-from vertex_suspension.estimation.pipeline import CornerPipeline, PipelineSettings
+from vertex_suspension.estimation.pipeline import (ACTUATOR, LOAD_CELL, CornerPipeline, PipelineSettings,
+                                                   recording_events)
 from vertex_suspension.estimation.ukf import UnscentedFilter
 from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator
 from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record, sweep_scenario
@@ -177,15 +178,11 @@ def _run_pipeline(model, rec, fast_on, settings=None, velocity=False):
     pipe = CornerPipeline(model, PipelineSettings(estimator=settings) if settings else None,
                           backend="numba" if fast_on else "numpy")
     assert pipe.estimator.backend.name == ("numba" if fast_on else "numpy")
-    events = [(t, 0, i) for i, t in enumerate(rec.actuator_t)]
-    if rec.load_cell_t is not None:
-        events += [(t, 1, i) for i, t in enumerate(rec.load_cell_t)]
-    events += [(t, 2, i) for i, t in enumerate(rec.encoder_t)]
     out, states = [], []
-    for t, kind, i in sorted(events):
-        if kind == 0:
+    for t, kind, i in recording_events(rec):
+        if kind == ACTUATOR:
             pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
-        elif kind == 1:
+        elif kind == LOAD_CELL:
             pipe.push_load_cell(t, rec.load_cell_force[i])
         else:
             out += pipe.push_encoder(t, rec.encoder_theta[i], rec.encoder_velocity[i] if velocity else None)

@@ -390,6 +390,22 @@ class CornerPipeline:
         return out
 
 
+#: the kinds of :func:`recording_events`
+ACTUATOR, LOAD_CELL, ENCODER = 0, 1, 2
+
+
+def recording_events(rec, t_max: float = math.inf) -> list[tuple[float, int, int]]:
+    """The samples of a (synthetic) recording in arrival order, up to ``t_max``: (t, kind, index)
+    with kind :data:`ACTUATOR`, :data:`LOAD_CELL` or :data:`ENCODER` (at one time: the drive's
+    report first, the encoder's last, as the node receives them)."""
+    ev = [(t, ACTUATOR, i) for i, t in enumerate(rec.actuator_t) if t <= t_max]
+    if rec.load_cell_t is not None:
+        ev += [(t, LOAD_CELL, i) for i, t in enumerate(rec.load_cell_t) if t <= t_max]
+    ev += [(t, ENCODER, i) for i, t in enumerate(rec.encoder_t) if t <= t_max]
+    ev.sort()
+    return ev
+
+
 def run_recording(model: CornerModel, rec, settings: PipelineSettings | None = None,
                   use_velocity: bool = True, plausibility=None, log: bool = False, backend: str | None = None):
     """Feed a (synthetic) :class:`~vertex_suspension.sim.synthetic.Recording` through the pipeline
@@ -401,16 +417,11 @@ def run_recording(model: CornerModel, rec, settings: PipelineSettings | None = N
     pipe = CornerPipeline(model, settings, backend)
     if log:
         pipe.encoder_log = []
-    events = [(t, 0, i) for i, t in enumerate(rec.actuator_t)]
-    if rec.load_cell_t is not None:
-        events += [(t, 1, i) for i, t in enumerate(rec.load_cell_t)]
-    events += [(t, 2, i) for i, t in enumerate(rec.encoder_t)]
-    events.sort()
     out: list[CornerEstimate] = []
-    for t, kind, i in events:
-        if kind == 0:
+    for t, kind, i in recording_events(rec):
+        if kind == ACTUATOR:
             pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
-        elif kind == 1:
+        elif kind == LOAD_CELL:
             pipe.push_load_cell(t, rec.load_cell_force[i])
         else:
             v = rec.encoder_velocity[i] if use_velocity else None

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..estimation.consider import ConsiderSettings, ConsiderTable, combine
 from ..estimation.monitor import MonitorSettings
-from ..estimation.pipeline import CornerPipeline, PipelineSettings, run_recording
+from ..estimation.pipeline import ACTUATOR, LOAD_CELL, CornerPipeline, PipelineSettings, recording_events, run_recording
 from ..model import units as u
 from ..model.dynamics import CornerModel
 from ..model.params import CORNER_NAMES, VertexConfig, load_config
@@ -316,14 +316,10 @@ def _loglik(model: CornerModel, rec, t_max: float) -> np.ndarray:
                 rows.append((t, est.last_nis.get(_s, math.nan), float(np.ravel(est.ufilter.S)[0])))
             return used
         setattr(est, name, wrapped)
-    ev = [(t, 0, i) for i, t in enumerate(rec.actuator_t) if t <= t_max]
-    ev += [(t, 2, i) for i, t in enumerate(rec.encoder_t) if t <= t_max]
-    if rec.load_cell_t is not None:
-        ev += [(t, 1, i) for i, t in enumerate(rec.load_cell_t) if t <= t_max]
-    for t, kind, i in sorted(ev):
-        if kind == 0:
+    for t, kind, i in recording_events(rec, t_max):
+        if kind == ACTUATOR:
             pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
-        elif kind == 1:
+        elif kind == LOAD_CELL:
             pipe.push_load_cell(t, rec.load_cell_force[i])
         else:
             pipe.push_encoder(t, rec.encoder_theta[i], rec.encoder_velocity[i], estimates=False)
