@@ -62,6 +62,7 @@ class EstimatorSettings:
     recover_after: int = 4                                #: consecutive gated encoder samples ...
     recover_inflation: float = 25.0                       #: ... then P is inflated by this and the sample used
     recover_offset_inflation: float = 4.0                 #: ... the offset's variance by this
+    recover_lockout: int = 12                             #: ... or, where the refused samples disagree, after this many
     max_predict: float = 1.0                              #: s; a longer gap re-initialises
     maneuver_nis: float = 0.999                           #: encoder NIS quantile that flags an impulse ...
     maneuver_boost: float = 4.0                           #: ... then Q on tau is multiplied by this ...
@@ -308,7 +309,8 @@ class CornerEstimator:
         # (an impulse larger than its torque model), not met an outlier. Reopen the covariance;
         # the offset keeps its value (frozen) and its uncertainty grows less, so that it
         # re-learns once the corner is quiet again
-        recovery = GateRecovery(s.recover_after, (s.recover_inflation,) * 3 + (s.recover_offset_inflation,), (3,))
+        recovery = GateRecovery(s.recover_after, (s.recover_inflation,) * 3 + (s.recover_offset_inflation,), (3,),
+                                s.recover_lockout)
         self.ufilter = UnscentedFilter(4, self._fx, np.zeros(4), p0, s.process_noise(0.01), gate=s.gate,
                                        recovery=recovery, backend=backend)
         self._backend_name = backend
@@ -447,6 +449,69 @@ class CornerEstimator:
             self._freeze_until = t + s.offset_freeze
             self.ufilter.counts["impulse detected: process noise raised"] += 1
         self.last_nis["encoder"] = res.nis
+        return res.accepted
+
+    def manoeuvre_prior(self, t0: float, x0: Array, P0: Array, samples: list[tuple[float, float]],
+                        tau_sigma: float) -> tuple[Array, Array] | None:
+        """The torque-step hypothesis on encoder samples the gate refused: from the filter's
+        posterior (x0, P0) at t0, with the torque's variance raised by ``tau_sigma**2`` (an
+        impulse began: the arm's angle and rate are continuous, only the torque jumps), the
+        encoder ``samples`` [(t, theta), ...] are taken one by one (predicted, then the linear
+        update of the angle). Returns the hypothesis's prior at the first sample when every
+        sample is inside the filter's gate and the sum of their NIS inside the gate's quantile of
+        chi-square with as many degrees of freedom, else None (the samples are not one smooth motion
+        under some torque: a glitch, a run, a ramp)."""
+        from .ukf import gate_threshold
+        s = self.settings
+        thr = gate_threshold(s.gate, 1)
+        r = s.encoder_sigma**2 + s.encoder_extra_sigma**2
+        x, P = np.array(x0, float), np.array(P0, float)
+        P[2, 2] += tau_sigma**2
+        tc = t0
+        first = None
+        total = 0.0
+        for tk, zk in samples:
+            if not tk > tc or tk - tc > s.max_predict:
+                return None
+            try:
+                pred = self.backend.predicted(tc, tk, x, P)
+            except (ValueError, np.linalg.LinAlgError):
+                return None
+            if pred is None:
+                return None
+            xp, Pp = pred
+            S = float(Pp[0, 0]) + r
+            y = zk - float(xp[0])
+            if not (S > 0.0 and y * y <= thr * S):
+                return None
+            total += y * y / S
+            if first is None:
+                first = (xp.copy(), Pp.copy())
+            K = Pp[:, 0] / S
+            x = xp + K * y
+            P = Pp - np.outer(K, Pp[0, :])
+            P = 0.5 * (P + P.T)
+            tc = tk
+        # and jointly: the samples' NIS sum inside the gate's quantile of their number
+        return first if total <= gate_threshold(s.gate, len(samples)) else None
+
+    def take_manoeuvre(self, t: float, theta: float, x_prior: Array, P_prior: Array) -> bool:
+        """Use the encoder sample (t, theta) the gate refused, from the prior a confirmed
+        torque-step hypothesis gives at t (:meth:`manoeuvre_prior`); the offset is not corrected
+        by it (an impulse). Returns whether used."""
+        if not self.initialised or self.t != t:
+            return False
+        f = self.ufilter
+        try:
+            f.set_prior(x_prior, P_prior)
+        except (ValueError, np.linalg.LinAlgError):
+            return False
+        res = f.update_states(np.array([theta]), self._r1, 1, frozen=(3,))
+        if res.accepted:
+            f.counts["manoeuvre: gated sample taken under the torque-step hypothesis"] += 1
+            self._boost_left = self.settings.maneuver_steps
+            self._freeze_until = t + self.settings.offset_freeze
+            self.last_nis["encoder"] = res.nis
         return res.accepted
 
     def add_load_cell(self, t: float, force: float) -> bool:

@@ -353,6 +353,14 @@ class StreamingGlitchFilter:
         self._n_nan = 0
         self._last_t = -np.inf
 
+    def rebase(self, samples: list[tuple[float, float]]) -> None:
+        """Take the last (up to three) of ``samples`` [(t, x), ...] as the accepted past the next
+        decisions fit to (the caller found the samples this filter refused to be a real new level
+        or motion); the residual history is kept."""
+        self._accepted.clear()
+        for t, x in samples[-3:]:
+            self._accepted.append(_Sample(float(t), float(x), None))
+
     def _admit(self, t: float, x: float, v: float | None) -> None:
         if not (math.isfinite(t) and math.isfinite(x)) or (v is not None and not math.isfinite(v)):
             raise ValueError("non-finite sample")
@@ -517,6 +525,13 @@ class CompiledGlitchFilter(StreamingGlitchFilter):
         self._F[:] = 0.0
         self._I[:] = 0
         self.n_glitch = glitches
+
+    def rebase(self, samples: list[tuple[float, float]]) -> None:
+        last = samples[-3:]
+        for q, (t, x) in enumerate(last):
+            self._F[q] = float(t)
+            self._F[3 + q] = float(x)
+        self._I[0] = len(last)
 
     def _released(self, n: int) -> list[Released]:
         rows = self._out[:n].tolist()

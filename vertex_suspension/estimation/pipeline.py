@@ -72,6 +72,23 @@ class PipelineSettings:
     held_within: int = 3
     #: ... and only after this many encoder samples in a row were used
     held_quiet: int = 10
+    #: the held-value gate's second witness, the data's own trend: a straight line through the last
+    #: ``held_fit`` encoder samples used in a row before the value came, extrapolated to the newest
+    #: sample, leaves the value by more than ``held_trend`` plus two of the extrapolation's sigmas
+    #: (the fit's residual scale, at least the quantisation's), and the corner filter's prediction
+    #: from then leaves it by more than ``held_trend`` too. A genuine reading is within half a count
+    #: of the truth; this is that with room for the line's error. The filter's rate alone is too
+    #: uncertain for a slow arm (its torque model lets the rate wander); ``held_fit`` quantised
+    #: samples fix the slope to a few hundredths of a count per sample. 0: this witness off
+    held_trend: float = 1.0 * ENCODER_LSB      #: rad
+    held_fit: int = 12
+    #: where the filter's prediction does not itself leave the value by ``held_trend``, the line
+    #: alone decides only when the samples it was fitted to lie on it within this residual scale
+    #: (a steady arm) and the prediction, within two of its sigmas, does not contradict it
+    held_straight: float = 0.45 * ENCODER_LSB  #: rad
+    #: ... deciding no later than this many repeats into the run (the filter's and the data's
+    #: witnesses both from before the value came)
+    held_trend_within: int = 8
     #: the corner filter's veto of the glitch filter: a sample the glitch filter flags is used
     #: after all when the filter's prediction (state and covariance predicted to its time) has it
     #: within ``glitch_veto`` in normalised innovation squared and within ``glitch_veto_max`` of
@@ -79,6 +96,21 @@ class PipelineSettings:
     #: model is not); 0: off. The sample still meets the filter's own gate
     glitch_veto: float = 9.0
     glitch_veto_max: float = 3.0 * ENCODER_LSB     #: rad
+    #: a sample the corner filter's gate refuses is taken after all when it and the next
+    #: ``glitch_lookahead`` samples agree with one smooth motion under a torque step of this
+    #: one-sigma (:meth:`CornerPipeline._manoeuvre`): an impulse's onset is motion, not an
+    #: outlier. 0: off
+    manoeuvre_tau_sigma: float = 10000.0           #: N m
+    #: consistent gate recovery: the samples refused in a row (by the glitch filter or the corner
+    #: filter's gate) with the next ``glitch_lookahead`` raw ones agree with each other when a
+    #: quadratic in time fits them all within ``agree_tol`` plus ``agree_rel`` of their range; from
+    #: ``agree_min`` refused samples on, the filter then re-seeds on them at once (a real new
+    #: level or motion, e.g. after a held value it took), and where they disagree (a ramp, a run)
+    #: its gate recovery waits, up to its bounded lock-out (``EstimatorSettings.recover_lockout``).
+    #: 0: off (the recovery as before: the 4th refused sample)
+    agree_min: int = 4
+    agree_tol: float = 1.0 * ENCODER_LSB           #: rad
+    agree_rel: float = 0.01
 
 
 class CornerPipeline:
@@ -112,6 +144,9 @@ class CornerPipeline:
         self._run_rate = 0.0                   # _rate_low() when the current value first came
         self._run_state: tuple | None = None   # the filter's (t, x, P) then
         self._used_run = 0                     # encoder samples used in a row
+        self._refused: list[tuple[float, float]] = []   # samples refused in a row (glitch, gate)
+        self._used: deque[tuple[float, float]] = deque(maxlen=max(self.settings.held_fit, 2))
+        self._run_trend: tuple[float, float, float, float, float, int] | None = None   # the line then
         self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
         #: time of the newest sample each stream had accepted (past the checks and the glitch
         #: filter): staleness follows these, never a sample that was rejected
@@ -273,6 +308,7 @@ class CornerPipeline:
             # a new value: the filter's rate before it takes any repeat of it (a held value
             # ingested drags the filter's rate down with it)
             self._run_rate = self._rate_low()
+            self._run_trend = self._trend()
             f = est.ufilter
             self._run_state = (est.t, f.x.copy(), f.P.copy()) if est.initialised and est.t is not None else None
             self._hold_free = None
@@ -292,23 +328,86 @@ class CornerPipeline:
         first = i - 1
         while first > 0 and raw[first - 1][1] == x:
             first -= 1
-        if i - first > s.held_within:
+        if i - first > max(s.held_within, s.held_trend_within if s.held_trend > 0.0 else 0):
             # the data have held this value for long and the filter says the arm moves: the
             # filter is wrong (pulled by something it took), not the data
             return ""
-        if self._run_rate * (raw[-1][0] - raw[first][0]) <= s.held_motion:
+        t_new = raw[-1][0]
+        by_rate = i - first <= s.held_within and self._run_rate * (t_new - raw[first][0]) > s.held_motion
+        by_trend = False
+        tr = self._run_trend
+        if not by_rate and s.held_trend > 0.0 and tr is not None:
+            tm, xm, slope, sxx, scale, n = tr
+            line = xm + slope * (t_new - tm)
+            sd = scale * math.sqrt(1.0 / n + (t_new - tm) ** 2 / sxx)
+            by_trend = abs(line - x) > s.held_trend + 2.0 * sd
+        if not (by_rate or by_trend):
             return ""
         # and the filter as it was before the value came, predicted to the newest sample (its
         # model knows a decelerating arm), has left the value by more than ``held_motion`` too
         rs = self._run_state
         try:
-            pred = est.backend.predicted(rs[0], raw[-1][0], rs[1], rs[2]) if rs is not None else None
+            pred = est.backend.predicted(rs[0], t_new, rs[1], rs[2]) if rs is not None else None
         except (ValueError, np.linalg.LinAlgError):
             pred = None
-        if pred is None or abs(float(pred[0][0]) - x) <= s.held_motion:
+        if pred is None:
             return ""
+        px = float(pred[0][0])
+        if by_rate:
+            if abs(px - x) <= s.held_motion:
+                return ""
+        elif (px - x) * (line - x) <= 0.0:
+            return ""                        # the model and the line disagree on the direction
+        elif abs(px - x) <= s.held_motion:
+            # the model does not see the arm leave the value by so much (its torque model leaves
+            # a slow arm's rate loose): the line decides alone only where the data before the value
+            # lie on it to within the quantisation (a steady arm; a curving one, as after an
+            # impulse, is the model's to judge) and the drive, through the kinematics, has moved
+            # the arm the same way by more than ``held_trend`` over the run (a driven arm)
+            if scale > s.held_straight or not self._driven(raw[first][0], t_new, x, line - x):
+                return ""
         self._hold, self._hold_n = x, 1
+        self.counts["encoder:held value found by " + ("the filter's rate" if by_rate else "the data's trend")] += 1
         return "rejected:held value"
+
+    def _driven(self, t0: float, t1: float, x: float, direction: float) -> bool:
+        """The drive's input from t0 to t1, mapped to the swingarm angle through the kinematics
+        at x (the arm following the drive rigidly), moves it by more than ``held_trend`` in the
+        sign of ``direction``."""
+        act = self.estimator.actuator
+        if not act.ready:
+            return False
+        h = 1e-4
+        g = self.model.geometry
+        dd = (float(np.asarray(g.actuator_length(x + h, 0.0)[0]))
+              - float(np.asarray(g.actuator_length(x - h, 0.0)[0]))) / (2 * h)
+        if not dd or not math.isfinite(dd):
+            return False
+        moved = (act.at(t1)[0] - act.at(t0)[0]) / dd
+        return moved * direction > 0.0 and abs(moved) > self.settings.held_trend
+
+    def _trend(self) -> tuple[float, float, float, float, float, int] | None:
+        """The straight line through the last ``held_fit`` encoder samples used in a row (none
+        across a gap of more than 0.06 s): (mean time, mean angle, slope, sum of squared time
+        deviations, residual scale (at least the quantisation's), count); None if there are fewer."""
+        s, used = self.settings, self._used
+        n = s.held_fit
+        if s.held_trend <= 0.0 or self._used_run < n or len(used) < n:
+            return None
+        ts = [a for a, _ in used]
+        for a, b in zip(ts, ts[1:]):
+            if b - a > 0.06:
+                return None
+        xs = [b for _, b in used]
+        tm = sum(ts) / n
+        xm = sum(xs) / n
+        sxx = sum((a - tm) ** 2 for a in ts)
+        if sxx <= 0.0:
+            return None
+        slope = sum((a - tm) * (b - xm) for a, b in zip(ts, xs)) / sxx
+        ssr = sum((b - xm - slope * (a - tm)) ** 2 for a, b in zip(ts, xs))
+        scale = max(math.sqrt(ssr / max(n - 2, 1)), ENCODER_LSB / math.sqrt(12.0))
+        return tm, xm, slope, sxx, scale, n
 
     def _veto(self, t: float, x: float, v: float | None = None) -> bool:
         """The corner filter overrules the glitch filter on the sample (t, x) (counted); where the
@@ -336,6 +435,31 @@ class CornerPipeline:
             return True
         return False
 
+    def _manoeuvre(self, before: tuple, r) -> bool:
+        """A sample the filter's gate refused is a genuine fast motion (an impulse's onset or end,
+        a torque step the torque model did not expect) when it and the next ``glitch_lookahead``
+        raw samples are all inside the gate under the torque-step hypothesis
+        (:meth:`~.corner.CornerEstimator.manoeuvre_prior`, torque sigma ``manoeuvre_tau_sigma``):
+        the arm's angle and rate stay continuous, the samples follow one smooth motion. A spike, a
+        run, a ramp or a held value does not (the next samples leave the motion it implies);
+        then the sample stays rejected. The filter then takes it from that hypothesis's prior."""
+        s, est = self.settings, self.estimator
+        if s.manoeuvre_tau_sigma <= 0.0 or (est.settings.use_velocity and r.v is not None):
+            return False
+        raw = self._raw
+        i = len(raw) - 1
+        while i >= 0 and raw[i][0] != r.t:
+            i -= 1
+        nxt = list(raw)[i + 1:i + 1 + s.glitch_lookahead] if i >= 0 else []
+        if len(nxt) < s.glitch_lookahead or s.glitch_lookahead < 1:
+            return False
+        t0, x0, P0 = before
+        samples = [(r.t, r.x)] + nxt
+        prior = est.manoeuvre_prior(t0, x0, P0, samples, s.manoeuvre_tau_sigma)
+        if prior is None:
+            return False
+        return est.take_manoeuvre(r.t, r.x, *prior)
+
     def _rate_low(self) -> float:
         """|theta_dot| less two of its sigmas, of the corner filter now (0 before it starts)."""
         est = self.estimator
@@ -344,11 +468,48 @@ class CornerPipeline:
         f = est.ufilter
         return max(abs(float(f.x[1])) - 2.0 * math.sqrt(max(float(f.P[1, 1]), 0.0)), 0.0)
 
-    def _encoder_outcome(self, t: float, outcome: str) -> None:
+    def _encoder_outcome(self, t: float, outcome: str, x: float = math.nan) -> None:
         self.counts[f"encoder:{outcome}"] += 1
-        self._used_run = self._used_run + 1 if outcome == "used" else 0
+        if outcome == "used":
+            self._used_run += 1
+            self._used.append((t, x))
+            self._refused.clear()
+        else:
+            self._used_run = 0
+            if outcome in ("rejected:glitch", "rejected:innovation gate"):
+                self._refused.append((t, x))
+                del self._refused[:-32]
+            else:
+                self._refused.clear()
         if self.encoder_log is not None:
             self.encoder_log.append((t, outcome))
+
+    def _agree(self, t: float, x: float) -> bool | None:
+        """Whether the samples refused in a row, the sample (t, x) and the next
+        ``glitch_lookahead`` raw ones agree with each other (see ``agree_min``): None where there
+        are fewer than ``agree_min`` refused ones with it, or no lookahead (no opinion)."""
+        s = self.settings
+        if s.agree_min <= 0 or len(self._refused) + 1 < s.agree_min:
+            return None
+        raw = self._raw
+        i = len(raw) - 1
+        while i >= 0 and raw[i][0] != t:
+            i -= 1
+        nxt = list(raw)[i + 1:i + 1 + s.glitch_lookahead] if i >= 0 else []
+        if len(nxt) < s.glitch_lookahead:
+            return None
+        pts = self._refused[-(2 * s.agree_min):] + [(t, x)] + nxt
+        ts = np.array([p[0] for p in pts])
+        xs = np.array([p[1] for p in pts])
+        if ts.size < 4 or np.any(np.diff(ts) > 0.06):
+            return False
+        if ts.size - np.unique(xs).size >= 2:
+            return False          # a value repeated: a held one agrees with itself, proving nothing
+        u_ = ts - ts[-1]
+        a = np.vander(u_ / max(float(np.max(np.abs(u_))), 1e-9), 3)
+        coef, *_ = np.linalg.lstsq(a, xs, rcond=None)
+        res = float(np.max(np.abs(xs - a @ coef)))
+        return res <= s.agree_tol + s.agree_rel * float(np.ptp(xs))
 
     def _process(self, released, estimates: bool = True) -> list[CornerEstimate]:
         out = []
@@ -356,24 +517,39 @@ class CornerPipeline:
             while self._queue and self._queue[0][0] < r.t:
                 self._apply_load_cell(heapq.heappop(self._queue))
             held = self._held(r.t, r.x)
+            agree = self._agree(r.t, r.x) if not held else None
             if r.glitch and not self._veto(r.t, r.x, r.v):
-                self._encoder_outcome(r.t, "rejected:glitch")
-                continue
+                if agree:
+                    # a real new level or motion the glitch filter's past (e.g. a held value it
+                    # took) does not fit: it goes on from these samples
+                    self.counts["encoder:glitch overruled: the refused samples agree with each other"] += 1
+                    self.glitch.rebase(self._refused + [(r.t, r.x)])
+                else:
+                    self._encoder_outcome(r.t, "rejected:glitch", r.x)
+                    continue
             if held:
                 self._encoder_outcome(r.t, held)
                 continue
             if self.estimator.t is not None and r.t <= self.estimator.t:
                 self._encoder_outcome(r.t, "rejected:older than the filter")
                 continue
-            f = self.estimator.ufilter
+            est = self.estimator
+            f = est.ufilter
             gated = f.counts.get("rejected:innovation gate", 0)
-            used = self.estimator.add_encoder(r.t, r.x, r.v)
+            before = (est.t, f.x.copy(), f.P.copy()) if est.initialised and est.t is not None else None
+            f.recovery_agree = agree
+            used = est.add_encoder(r.t, r.x, r.v)
+            f.recovery_agree = None
+            gated = not used and f.counts.get("rejected:innovation gate", 0) > gated
+            if gated and before is not None and self._manoeuvre(before, r):
+                used, gated = True, False
+                self.counts["encoder:gated sample taken as an impulse (the next samples agree)"] += 1
             if used:
                 self.accepted_t["encoder"] = r.t
             if used:
-                self._encoder_outcome(r.t, "used")
-            elif f.counts.get("rejected:innovation gate", 0) > gated:
-                self._encoder_outcome(r.t, "rejected:innovation gate")
+                self._encoder_outcome(r.t, "used", r.x)
+            elif gated:
+                self._encoder_outcome(r.t, "rejected:innovation gate", r.x)
             else:
                 self._encoder_outcome(r.t, "rejected:not ready")
             if self.monitor is not None:

@@ -80,6 +80,10 @@ class GateRecovery:
     after: int
     inflation: tuple[float, ...]
     frozen: tuple[int, ...] = ()
+    #: where the caller says the refused samples disagree with each other
+    #: (:attr:`UnscentedFilter.recovery_agree` False), the recovery waits until this many were
+    #: refused in a row (a bounded lock-out; 0: it does not wait)
+    lockout: int = 0
 
 
 @functools.lru_cache(maxsize=None)
@@ -286,6 +290,11 @@ class UnscentedFilter:
                                 np.outer(np.sqrt(np.asarray(recovery.inflation, float)),
                                          np.sqrt(np.asarray(recovery.inflation, float))))
         self.counts: Counter[str] = Counter()
+        #: the caller's view of the refused samples of a recovering channel, for its next update:
+        #: None (none: recover after ``after`` refusals), True (they agree with each other: one
+        #: smooth motion; recover at this refusal), False (they disagree: keep refusing until
+        #: the recovery's ``lockout``)
+        self.recovery_agree: bool | None = None
         self.events: list[str] = []
         self._masks: dict[tuple[int, ...], Array] = {}
         self._freezes: dict[Any, tuple[Array, float, Array]] = {}
@@ -568,7 +577,15 @@ class UnscentedFilter:
         rec = self.recovery
         if rec is not None and res.reason == "innovation gate":
             self._gated += 1
-            if self._gated >= rec.after:
+            agree = self.recovery_agree
+            if agree is None:
+                recover = self._gated >= rec.after
+            else:
+                recover = agree or self._gated >= (rec.lockout if rec.lockout > 0 else rec.after)
+            if agree is False and self._gated >= rec.after:
+                self.counts["gate recovery: forced after the lock-out (the refused samples disagree)" if recover
+                            else "gate recovery: withheld (the refused samples disagree)"] += 1
+            if recover:
                 self.counts["gate recovery: covariance inflated"] += 1
                 self.P = self.P * self._recovery_scale
                 self.sigmas_f = self.draw_sigmas()
@@ -578,6 +595,15 @@ class UnscentedFilter:
         if res.accepted:
             self._gated = 0
         return res
+
+    def set_prior(self, x: Array, P: Array) -> None:
+        """Replace the prior at the filter's time by (x, P), e.g. that of a manoeuvre hypothesis a
+        caller has checked against the data; the gate-recovery run starts again. Raises
+        ValueError / LinAlgError where (x, P) has no sigma points."""
+        self.x, self.P = np.array(x, float), np.array(P, float)
+        self.sigmas_f = self.draw_sigmas()
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+        self._gated = 0
 
     # -- covariance hygiene --------------------------------------------------------------------
     def _repair(self) -> bool:
