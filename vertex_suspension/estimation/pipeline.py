@@ -498,7 +498,7 @@ class CornerPipeline:
         nxt = list(raw)[i + 1:i + 1 + s.glitch_lookahead] if i >= 0 else []
         if len(nxt) < s.glitch_lookahead:
             return None
-        pts = self._refused[-(2 * s.agree_min):] + [(t, x)] + nxt
+        pts = self._refused[-(s.agree_min - 1):] + [(t, x)] + nxt
         ts = np.array([p[0] for p in pts])
         xs = np.array([p[1] for p in pts])
         if ts.size < 4 or np.any(np.diff(ts) > 0.06):
