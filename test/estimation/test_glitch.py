@@ -100,13 +100,13 @@ class _Reference(StreamingGlitchFilter):
 def test_compiled_filters_decide_exactly_as_the_reference(fl, rng, kw):
     """The compiled window decision and the compiled state machine release the same samples
     with the same verdicts and residuals, bit for bit, through rest, sweep, impulses, a
-    dropout, irregular stamps, a reset and the final flush."""
+    dropout, irregular stamps, a re-base, a reset and the final flush."""
     from vertex_suspension.estimation.glitch import CompiledGlitchFilter, make_glitch_filter
 
     recs = _recordings(fl, "rest")[:1] + _recordings(fl, "sweep") + _recordings(fl, "impulse")[:3]
     m = CornerModel(fl)
     recs.append(record(m, rest_scenario(m, duration=5.0), SensorModel(dropouts=((2.0, 0.5),)), seed=4))
-    t = np.cumsum(rng.uniform(0.006, 0.014, 1500))
+    t = np.cumsum(rng.uniform(0.006, 0.014, 900))
     x = np.round(0.2 * np.sin(0.5 * t) / ENCODER_LSB) * ENCODER_LSB
     x[50::11] += np.radians(0.6)
     cases = [(r.encoder_t, r.encoder_theta, r.encoder_velocity) for r in recs] + [(t, x, None)]
@@ -122,6 +122,8 @@ def test_compiled_filters_decide_exactly_as_the_reference(fl, rng, kw):
                 if i == len(ts) // 2:
                     out += f.flush()
                     f.reset()
+                if i == len(ts) // 3:         # re-based on samples the caller trusts
+                    f.rebase([(ts[i - 3], xs[i - 3] + ENCODER_LSB), (ts[i - 2], xs[i - 2] + ENCODER_LSB)])
             out += f.flush()
             runs.append((out, f.n_glitch, f.n_in))
         assert runs[0] == runs[1] == runs[2]

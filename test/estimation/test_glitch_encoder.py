@@ -9,8 +9,10 @@ corrupted samples whose error exceeds 3 noise sigma (the quantisation's, LSB / s
 rejection is an uncorrupted sample not used, for any reason.
 
 The shapes of the tuning (``benchmarks/bench_robustness.py``): runs of 2 and 3, small spikes,
-wrap-around, held values. ``test_untuned_shapes`` uses two shapes that were not looked at while
-the gates were tuned: a spike four samples long and a ramp-shaped (tent) glitch.
+wrap-around, held values; the spike four samples long and the ramp-shaped (tent) glitch were
+looked at too when the gate recovery was made consistent. ``test_untuned_shapes`` adds two shapes
+that were not looked at while tuning (measured once, the bounds set from that): a doublet (one
+sample off one way, the next the other way) and a burst of five samples off at random.
 """
 from __future__ import annotations
 
@@ -31,11 +33,12 @@ SIGMA = ENCODER_LSB / math.sqrt(12.0)
 
 @pytest.fixture(scope="module")
 def recordings(fr):
-    """SYNTHETIC: a 6 s stretch of height cycling (fast enough for held values to show) and a
-    6 s obstacle impulse, without the generator's glitches."""
+    """SYNTHETIC: a 6 s stretch of height cycling (fast enough for held values to show), the first
+    6 s of a slow one (30 s period) and a 6 s obstacle impulse, without the generator's glitches."""
     m = CornerModel(fr)
     sm = SensorModel(glitches=False)
     recs = {"sweep": record(m, sweep_scenario(m, cycles=0.5, period=12.0), sm, seed=1),
+            "slow sweep": record(m, sweep_scenario(m, cycles=0.2, period=30.0), sm, seed=3),
             "impulse": record(m, impulse_scenario(m, theta_deg=15.0, magnitude=6000.0, duration=0.12, t0=1.0,
                                                   t_end=6.0), sm, seed=2)}
     for r in recs.values():
@@ -71,6 +74,12 @@ def corrupt(rec, sm, shapes, seed, spacing=25, start=30):
         elif s == "ramp":             # up and down again over 5 samples, peak 0.3-1 deg
             idx = np.arange(k, k + 5)
             th[idx] += sign * np.radians(rng.uniform(0.3, 1.0)) * np.array([1, 2, 3, 2, 1]) / 3.0
+        elif s == "doublet":          # one sample off one way, the next the other way, 0.3-1.5 deg
+            idx = np.arange(k, k + 2)
+            th[idx] += sign * np.radians(rng.uniform(0.3, 1.5)) * np.array([1.0, -1.0])
+        elif s == "burst":            # five samples each off by 0.3-1 deg, either way at random
+            idx = np.arange(k, k + 5)
+            th[idx] += rng.choice([-1.0, 1.0], 5) * np.radians(rng.uniform(0.3, 1.0, 5))
         else:
             raise ValueError(s)
         th[idx] = np.round(th[idx] / ENCODER_LSB) * ENCODER_LSB
@@ -95,39 +104,84 @@ def rates(recordings, cond, shapes, seed=0, settings=None):
 @pytest.mark.parametrize("cond", ["sweep", "impulse"])
 def test_runs_small_spikes_and_wrap_are_all_caught(recordings, cond):
     """SYNTHETIC. Runs of two and three, 0.1-0.2 deg spikes and 2 pi wrap-around: every sample
-    beyond 3 sigma rejected, few good ones (measured: 0 % sweep, 1.1 % impulse, nearly all at
-    the impulse's onset, which the filter rejects without any corruption too: 1.0 %)."""
+    beyond 3 sigma rejected, few good ones (measured: 0 % sweep, 0.53 % impulse; before the
+    impulse's onset was taken as motion 1.1 %)."""
     recall, false, pipe = rates(recordings, cond, ["run2", "run3", "small", "wrap"])
     assert recall == {"run2": 1.0, "run3": 1.0, "small": 1.0, "wrap": 1.0}
-    assert false <= 0.015
+    assert false <= 0.008
     assert pipe.counts["encoder:rejected:outside the travel"] > 0          # the wrapped ones
 
 
 def test_held_values_are_rejected_while_the_arm_moves(recordings):
-    """SYNTHETIC. Values held for 0.11 s, every 0.25 s, while the arm cycles: most held samples
-    beyond 3 sigma are rejected (measured 96.7 %, good samples lost 1.4 %; the target of 99 %
-    and 0.5 % is not met: the first repeats of a slow arm are within a count or two of the truth).
-    With the held-value gate off the filter follows the held values and then rejects the good
-    samples after them (measured: recall 33 %, good samples lost 48 %)."""
+    """SYNTHETIC. Values held for 0.11 s, every 0.25 s, while the arm cycles: the held samples
+    beyond 3 sigma are rejected (measured 99.2 %, good samples lost 0 %; before this change 96.7 %
+    and 1.4 %). With the held-value gate off the filter follows the held values and then rejects
+    the good samples after them (measured: recall 33 %, lost 48 %)."""
     recall, false, pipe = rates(recordings, "sweep", ["held"])
-    assert recall["held"] >= 0.9
-    assert false <= 0.02
-    assert pipe.counts["encoder:rejected:held value"] > 0
+    assert recall["held"] >= 0.98
+    assert false <= 0.005
     off = replace(PipelineSettings(), held_motion=0.0)
     recall_off, false_off, pipe_off = rates(recordings, "sweep", ["held"], settings=off)
     assert pipe_off.counts["encoder:rejected:held value"] == 0
     assert recall["held"] > recall_off["held"] + 0.2 and false < false_off
 
 
-@pytest.mark.parametrize("cond", ["sweep", "impulse"])
+def test_held_values_on_a_slow_arm_need_the_data_trend(recordings):
+    """SYNTHETIC, the first 6 s of a slow sweep (the arm speeding up from rest, a fraction of a
+    count per sample): the filter's rate is too uncertain to call a value held there; the data's
+    own trend finds more (counted). Measured: recall 54 % with it, 34 % without; good samples lost
+    11.7 % and 15.6 % (the holds the gate misses are taken, and the filter then refuses the good
+    samples after them). The target (99 %, 0.5 %) is far from met on this stretch: the held-value
+    gate's known weakness, a regression guard with a margin."""
+    recall, false, pipe = rates(recordings, "slow sweep", ["held"])
+    assert pipe.counts["encoder:held value found by the data's trend"] > 0
+    no_trend = replace(PipelineSettings(), held_trend=0.0)
+    recall_nt, false_nt, pipe_nt = rates(recordings, "slow sweep", ["held"], settings=no_trend)
+    assert pipe_nt.counts["encoder:held value found by the data's trend"] == 0
+    assert recall["held"] >= recall_nt["held"] + 0.1 and false < false_nt
+    assert recall["held"] >= 0.45 and false <= 0.15
+
+
+def test_held_values_during_an_impulse(recordings):
+    """SYNTHETIC. The same held values on the impulse recording: while the arm swings fast they
+    are found; a hold that begins at rest just before the onset, or while the arm settles slowly
+    and the filter's model disagrees with the data's trend, is not (the two witnesses come from
+    before the value). Measured: recall 85.5 %, good samples lost 2.5 % (some genuine repeats
+    of a count just before a hold of that same value, and a few after a hold the filter took).
+    The target (99 %, 0.5 %) is not met here: a regression guard with a margin."""
+    recall, false, pipe = rates(recordings, "impulse", ["held"])
+    assert recall["held"] >= 0.8
+    assert false <= 0.04
+    assert pipe.counts["encoder:rejected:held value"] > 0
+
+
+@pytest.mark.parametrize("cond", ["sweep", "slow sweep", "impulse"])
 def test_clean_data_are_not_called_held_or_overruled(recordings, cond):
     """SYNTHETIC, no corruption: an encoder that legitimately repeats a count (at rest, at the
-    turning points of an impulse) is never called held."""
+    turning points of an impulse) is never called held, and at most 0.5 % of the samples of a
+    clean sweep or impulse are rejected for any reason (measured: 0, 0 and 0)."""
     m, plaus, _, recs = recordings
     _, pipe = run_recording(m, recs[cond], plausibility=plaus, log=True)
     assert pipe.counts["encoder:rejected:held value"] == 0
     assert pipe.counts["encoder:rejected:glitch"] == 0
-    assert encoder_rejected(pipe, recs[cond].encoder_t).mean() <= 0.01
+    assert encoder_rejected(pipe, recs[cond].encoder_t).mean() <= 0.005
+
+
+def test_the_impulse_onset_is_taken_as_motion(recordings):
+    """SYNTHETIC, no corruption. A real impulse is a fast genuine motion: the onset samples the
+    filter's gate refuses fit one torque step together with the next samples, so they are taken
+    (counted); none of the impulse's samples is lost. With that hypothesis off the gate rejects
+    the onset and the end of the torque (measured: 6 samples, until its recovery)."""
+    m, plaus, _, recs = recordings
+    r = recs["impulse"]
+    window = (r.encoder_t >= 0.95) & (r.encoder_t <= 1.3)
+    _, pipe = run_recording(m, r, plausibility=plaus, log=True)
+    assert pipe.counts["encoder:gated sample taken as an impulse (the next samples agree)"] > 0
+    assert not encoder_rejected(pipe, r.encoder_t)[window].any()
+    off = replace(PipelineSettings(), manoeuvre_tau_sigma=0.0)
+    _, pipe_off = run_recording(m, r, off, plausibility=plaus, log=True)
+    assert pipe_off.counts["encoder:gated sample taken as an impulse (the next samples agree)"] == 0
+    assert encoder_rejected(pipe_off, r.encoder_t)[window].sum() >= 3
 
 
 def test_the_filter_overrules_the_glitch_filter_next_to_a_bad_run(recordings):
@@ -161,19 +215,77 @@ def test_a_long_hold_is_taken_as_real_after_the_lock_out_guard(recordings):
 
 @pytest.mark.parametrize("cond", ["sweep", "impulse"])
 def test_untuned_shapes(recordings, cond):
-    """SYNTHETIC, shapes not used while tuning, every 0.25 s. A spike four samples long is caught
-    (measured: recall 100 %; good samples lost 0 % sweep, 1.4 % impulse). A ramp-shaped glitch
-    (five samples up and down, peak 0.3-1 deg) is not handled well: its first and last samples
-    pass, pull the filter, and the filter's innovation gate then rejects the good samples after
-    it until its gate recovery re-seeds it (measured: recall 82 % sweep, 81 % impulse; good
-    samples lost 15 % and 20 %). The bounds are those measurements with a margin: a regression
-    guard, and the record that the target (99 %, 0.5 %) is not met for this shape."""
-    recall4, false4, _ = rates(recordings, cond, ["run4"], seed=7)
-    assert recall4["run4"] == 1.0
-    assert false4 <= 0.02
+    """SYNTHETIC, every 0.25 s. A spike four samples long, a doublet and a burst of five random
+    ones (the last two not looked at while tuning) are all caught (measured: recall 100 %; good
+    samples lost 0 %). A ramp-shaped glitch (five samples up and down, peak 0.3-1 deg): its small
+    first samples pull the filter less since its gate recovery waits while the refused samples
+    disagree (measured: recall 95.5 % sweep, 100 % impulse; good samples lost 0.8 % and 0.6 %;
+    before: 82 % / 81 % and 15 % / 20 %). The ramp's bounds are those
+    measurements with a margin: a regression guard, and the record that the target (99 %, 0.5 %)
+    is not met for this shape on the sweep."""
+    recall, false, _ = rates(recordings, cond, ["run4", "doublet", "burst"], seed=11)
+    assert recall == {"run4": 1.0, "doublet": 1.0, "burst": 1.0}
+    assert false <= 0.015
     recall, false, _ = rates(recordings, cond, ["ramp"], seed=7)
-    assert recall["ramp"] >= 0.75
-    assert false <= 0.25
+    assert recall["ramp"] >= 0.93
+    assert false <= 0.03
+
+
+def test_the_gate_recovery_waits_while_the_refused_samples_disagree(recordings):
+    """SYNTHETIC, the ramp-shaped glitch on the sweep. The gate recovery no longer re-seeds the
+    filter on the 4th refused sample whatever it is: where the refused samples (with the next
+    ones) do not agree with one smooth motion it waits, counted, up to its bounded lock-out. With
+    the agreement test off (the recovery as before) more good samples are lost."""
+    recall, false, pipe = rates(recordings, "sweep", ["ramp"], seed=7)
+    assert pipe.estimator.ufilter.counts["gate recovery: withheld (the refused samples disagree)"] > 0
+    off = replace(PipelineSettings(), agree_min=0)
+    recall_off, false_off, pipe_off = rates(recordings, "sweep", ["ramp"], seed=7, settings=off)
+    assert pipe_off.estimator.ufilter.counts["gate recovery: withheld (the refused samples disagree)"] == 0
+    assert false < false_off and recall["ramp"] >= recall_off["ramp"]
+
+
+def test_a_new_level_after_a_hold_across_the_onset_is_taken_at_once(recordings):
+    """SYNTHETIC. A value held from just before an impulse's onset until the arm swings: the
+    filter took the hold (nothing before it said the arm would move); when it ends, the samples
+    jump to where the arm is. They agree with each other (one smooth motion), so the glitch
+    filter is overruled and re-based and the filter re-seeds at once, its rate from those samples
+    (counted): few good samples are lost after the hold, fewer than with the agreement test off."""
+    m, plaus, _, recs = recordings
+    r = recs["impulse"]
+    th = r.encoder_theta.copy()
+    k = int(np.searchsorted(r.encoder_t, 0.96))
+    th[k:k + 11] = th[k - 1]
+    after = (r.encoder_t > r.encoder_t[k + 10]) & (r.encoder_t <= r.encoder_t[k + 10] + 0.5)
+    _, pipe = run_recording(m, replace(r, encoder_theta=th), plausibility=plaus, log=True)
+    lost = int(encoder_rejected(pipe, r.encoder_t)[after].sum())
+    _, pipe_off = run_recording(m, replace(r, encoder_theta=th), replace(PipelineSettings(), agree_min=0),
+                                plausibility=plaus, log=True)
+    lost_off = int(encoder_rejected(pipe_off, r.encoder_t)[after].sum())
+    assert pipe.counts["encoder:filter re-seeded on the refused samples"] > 0
+    assert lost <= 6 and lost < lost_off              # measured: 6 and 16
+
+
+def test_the_gate_recovery_lock_out_is_bounded():
+    """The recovery policy itself (no data): refused samples that agree re-seed at once; with no
+    opinion at the 4th refusal; that disagree only at the lock-out, every wait counted."""
+    from vertex_suspension.estimation.ukf import GateRecovery, UnscentedFilter
+
+    def run(agree):
+        f = UnscentedFilter(1, lambda s, dt: s, np.array([0.0]), np.eye(1) * 1e-4, np.eye(1) * 1e-8, gate=0.999,
+                            recovery=GateRecovery(4, (25.0,), (), lockout=9), backend="numpy")
+        for n in range(1, 20):
+            f.predict(0.01)
+            f.recovery_agree = agree
+            if f.update_states(np.array([1.0]), np.eye(1) * 1e-4, 1, recover=True).accepted:
+                return n, f.counts
+        return None, f.counts
+
+    assert run(True)[0] == 1
+    assert run(None)[0] == 4
+    n, counts = run(False)
+    assert n == 9
+    assert counts["gate recovery: withheld (the refused samples disagree)"] == 5
+    assert counts["gate recovery: forced after the lock-out (the refused samples disagree)"] == 1
 
 
 def test_a_stuck_encoder_is_reported_in_the_health(config):

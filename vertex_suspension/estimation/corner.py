@@ -514,6 +514,24 @@ class CornerEstimator:
             self.last_nis["encoder"] = res.nis
         return res.accepted
 
+    def reseed_rate(self, rate: float, var: float) -> None:
+        """After a re-seed on samples that agree with each other: the arm's rate is theirs
+        (``rate`` with variance ``var``), uncorrelated with the rest; the torque open again."""
+        if not self.initialised or not (math.isfinite(rate) and math.isfinite(var) and var > 0.0):
+            return
+        f = self.ufilter
+        x, P = f.x.copy(), f.P.copy()
+        x[1] = rate
+        P[1, :] = 0.0
+        P[:, 1] = 0.0
+        P[1, 1] = var
+        P[2, 2] = max(float(P[2, 2]), self.settings.tau_sigma**2)
+        try:
+            f.set_prior(x, P)
+        except (ValueError, np.linalg.LinAlgError):
+            return
+        f.counts["re-seeded: rate from the samples that agree"] += 1
+
     def add_load_cell(self, t: float, force: float) -> bool:
         """Update with a load-cell force sample; returns whether used."""
         if not self.model.params.load_cell:

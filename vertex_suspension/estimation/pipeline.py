@@ -145,6 +145,7 @@ class CornerPipeline:
         self._run_state: tuple | None = None   # the filter's (t, x, P) then
         self._used_run = 0                     # encoder samples used in a row
         self._refused: list[tuple[float, float]] = []   # samples refused in a row (glitch, gate)
+        self._agree_fit: tuple[float, float, float] = (0.0, 0.0, ENCODER_LSB)   # angle, rate, residual
         self._used: deque[tuple[float, float]] = deque(maxlen=max(self.settings.held_fit, 2))
         self._run_trend: tuple[float, float, float, float, float, int] | None = None   # the line then
         self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
@@ -509,7 +510,14 @@ class CornerPipeline:
         a = np.vander(u_ / max(float(np.max(np.abs(u_))), 1e-9), 3)
         coef, *_ = np.linalg.lstsq(a, xs, rcond=None)
         res = float(np.max(np.abs(xs - a @ coef)))
-        return res <= s.agree_tol + s.agree_rel * float(np.ptp(xs))
+        ok = res <= s.agree_tol + s.agree_rel * float(np.ptp(xs))
+        if ok:
+            # the fit's angle and rate at t (for the re-seed), in the scaled time of the fit
+            sc = max(float(np.max(np.abs(u_))), 1e-9)
+            ut = (t - ts[-1]) / sc
+            self._agree_fit = (float(coef[0] * ut * ut + coef[1] * ut + coef[2]),
+                               float((2.0 * coef[0] * ut + coef[1]) / sc), max(res, ENCODER_LSB))
+        return ok
 
     def _process(self, released, estimates: bool = True) -> list[CornerEstimate]:
         out = []
@@ -538,8 +546,14 @@ class CornerPipeline:
             gated = f.counts.get("rejected:innovation gate", 0)
             before = (est.t, f.x.copy(), f.P.copy()) if est.initialised and est.t is not None else None
             f.recovery_agree = agree
+            recovered = f.counts.get("gate recovery: covariance inflated", 0)
             used = est.add_encoder(r.t, r.x, r.v)
             f.recovery_agree = None
+            if agree and used and f.counts.get("gate recovery: covariance inflated", 0) > recovered:
+                # re-seeded on samples that agree: the rate too is theirs (the inflated covariance
+                # alone leaves the filter's old rate, and it refuses the next samples again)
+                est.reseed_rate(self._agree_fit[1], (self._agree_fit[2] / 0.02) ** 2)
+                self.counts["encoder:filter re-seeded on the refused samples"] += 1
             gated = not used and f.counts.get("rejected:innovation gate", 0) > gated
             if gated and before is not None and self._manoeuvre(before, r):
                 used, gated = True, False
