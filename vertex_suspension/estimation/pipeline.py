@@ -455,8 +455,19 @@ class CornerPipeline:
         if len(nxt) < s.glitch_lookahead or s.glitch_lookahead < 1:
             return False
         t0, x0, P0 = before
-        samples = [(r.t, r.x)] + nxt
-        prior = est.manoeuvre_prior(t0, x0, P0, samples, s.manoeuvre_tau_sigma)
+        prior = est.manoeuvre_prior(t0, x0, P0, [(r.t, r.x)] + nxt, s.manoeuvre_tau_sigma)
+        if prior is None and len(nxt) > 1:
+            # a later sample out of the stream's cadence (the logger's spurious inserted sample, which
+            # the glitch filter has not ruled on yet) may be left out
+            times = [a for a, _ in raw]
+            step = float(np.median(np.diff(times))) if len(times) > 2 else 0.0
+            prev = r.t
+            for q, (tq, _) in enumerate(nxt):
+                if tq - prev < 0.6 * step:
+                    prior = est.manoeuvre_prior(t0, x0, P0, [(r.t, r.x)] + nxt[:q] + nxt[q + 1:],
+                                                s.manoeuvre_tau_sigma)
+                    break
+                prev = tq
         if prior is None:
             return False
         return est.take_manoeuvre(r.t, r.x, *prior)
@@ -508,9 +519,10 @@ class CornerPipeline:
             return False          # a value repeated: a held one agrees with itself, proving nothing
         u_ = ts - ts[-1]
         a = np.vander(u_ / max(float(np.max(np.abs(u_))), 1e-9), 3)
+        tol = s.agree_tol + s.agree_rel * float(np.ptp(xs))
         coef, *_ = np.linalg.lstsq(a, xs, rcond=None)
         res = float(np.max(np.abs(xs - a @ coef)))
-        ok = res <= s.agree_tol + s.agree_rel * float(np.ptp(xs))
+        ok = res <= tol
         if ok:
             # the fit's angle and rate at t (for the re-seed), in the scaled time of the fit
             sc = max(float(np.max(np.abs(u_))), 1e-9)
