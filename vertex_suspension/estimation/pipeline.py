@@ -148,6 +148,7 @@ class CornerPipeline:
         self._agree_fit: tuple[float, float, float] = (0.0, 0.0, ENCODER_LSB)   # angle, rate, residual
         self._used: deque[tuple[float, float]] = deque(maxlen=max(self.settings.held_fit, 2))
         self._run_trend: tuple[float, float, float, float, float, int] | None = None   # the line then
+        self._run_used: tuple = ()             # the samples it is fitted to (fitted when first needed)
         self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
         #: time of the newest sample each stream had accepted (past the checks and the glitch
         #: filter): staleness follows these, never a sample that was rejected
@@ -309,7 +310,8 @@ class CornerPipeline:
             # a new value: the filter's rate before it takes any repeat of it (a held value
             # ingested drags the filter's rate down with it)
             self._run_rate = self._rate_low()
-            self._run_trend = self._trend()
+            self._run_used = tuple(self._used) if s.held_trend > 0.0 and self._used_run >= s.held_fit else ()
+            self._run_trend = None
             f = est.ufilter
             self._run_state = (est.t, f.x.copy(), f.P.copy()) if est.initialised and est.t is not None else None
             self._hold_free = None
@@ -336,6 +338,9 @@ class CornerPipeline:
         t_new = raw[-1][0]
         by_rate = i - first <= s.held_within and self._run_rate * (t_new - raw[first][0]) > s.held_motion
         by_trend = False
+        if not by_rate and self._run_trend is None and self._run_used:
+            self._run_trend = self._trend(self._run_used)     # fitted once per run, when first needed
+            self._run_used = ()
         tr = self._run_trend
         if not by_rate and s.held_trend > 0.0 and tr is not None:
             tm, xm, slope, sxx, scale, n = tr
@@ -387,13 +392,14 @@ class CornerPipeline:
         moved = (act.at(t1)[0] - act.at(t0)[0]) / dd
         return moved * direction > 0.0 and abs(moved) > self.settings.held_trend
 
-    def _trend(self) -> tuple[float, float, float, float, float, int] | None:
-        """The straight line through the last ``held_fit`` encoder samples used in a row (none
-        across a gap of more than 0.06 s): (mean time, mean angle, slope, sum of squared time
-        deviations, residual scale (at least the quantisation's), count); None if there are fewer."""
-        s, used = self.settings, self._used
+    def _trend(self, used) -> tuple[float, float, float, float, float, int] | None:
+        """The straight line through ``used``, the last ``held_fit`` encoder samples used in a row
+        when the value came (none across a gap of more than 0.06 s): (mean time, mean angle, slope,
+        sum of squared time deviations, residual scale (at least the quantisation's), count); None
+        if there are fewer."""
+        s = self.settings
         n = s.held_fit
-        if s.held_trend <= 0.0 or self._used_run < n or len(used) < n:
+        if s.held_trend <= 0.0 or len(used) < n:
             return None
         ts = [a for a, _ in used]
         for a, b in zip(ts, ts[1:]):
