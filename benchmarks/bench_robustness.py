@@ -24,14 +24,18 @@ lbf on the load cell, single or runs of 2-3): recall over the bad samples whose 
 quantisation (LSB / sqrt 12) and a sample's error is taken against what a perfect encoder reads
 (the truth before quantisation); good samples are those not corrupted. Encoder samples go through
 the pipeline the node and the replay run (``pipeline.run_recording``: the plausibility check, the
-streaming glitch filter with the corner filter's veto, the held-value gate, the corner filter's
-innovation gate), each sample's outcome logged; a sample is counted rejected for any reason,
-start-up included (``outlier_false_rejection_encoder_good_clean_*``: the same on the clean
-recording, what the filter rejects with no corruption at all); the actuator by its causal gate; the load cell by
-the corner filter's innovation gate through the pipeline (counts: the rejections of the run
-with spikes less those of the clean run, so an approximation; its false rejections are the
-clean run's). The data come from the model the estimator runs: this shows the handling of the
-shapes, not accuracy on a real rover.
+streaming glitch filter with the corner filter's veto, the held-value gate (the filter's rate or
+the data's own trend as witnesses), the corner filter's innovation gate with the impulse
+hypothesis and the consistent gate recovery), each sample's outcome logged; a sample is counted
+rejected for any reason, start-up included. Recall is counted over the corrupted samples whose
+error exceeds 3 noise sigma only (a held sample still within a count of the truth is neither
+recalled nor missed, nor counted as good). ``outlier_false_rejection_encoder_good_clean_*``: the
+same on the clean recording, what the filter rejects with no corruption at all;
+``outlier_encoder_good_lost_by_reason_*``: the good samples lost, by the reason logged and, on the
+impulses, by phase. The actuator goes through its causal gate; the load cell through the corner
+filter's innovation gate in the pipeline (counts: the rejections of the run with spikes less those
+of the clean run, so an approximation; its false rejections are the clean run's). The data come
+from the model the estimator runs: this shows the handling of the shapes, not accuracy on a real rover.
 
     python benchmarks/bench_robustness.py              # all figures, JSON
     python benchmarks/bench_robustness.py --outliers   # the outlier figures only
@@ -204,6 +208,7 @@ def _outliers():
     res: dict = {}
     for cond, scs in scen.items():
         tally: dict = {}
+        lost: dict = {}
         for i, sc in enumerate(scs):
             sm = SensorModel(glitches=False)
             r = record(m, sc, sm, seed=i)
@@ -249,6 +254,15 @@ def _outliers():
                 tally[s] = (a + int(flagged[sel].sum()), b + int(sel.sum()))
             a, b = tally.get("encoder_good", (0, 0))
             tally["encoder_good"] = (a + int(flagged[~corrupted].sum()), b + int((~corrupted).sum()))
+            # where the good samples lost are: the reason logged, and the phase of an impulse
+            # (before its onset, from the onset to 0.1 s after the torque ends, after)
+            outcome = dict(pipe.encoder_log)
+            p0 = sc.params.get("t0")
+            p1 = None if p0 is None else p0 + sc.params["duration"] + 0.1
+            for tt in t[flagged & ~corrupted]:
+                phase = "" if p0 is None else (" before onset" if tt < p0 else " onset" if tt <= p1 else " after")
+                lost[f"{outcome.get(float(tt), 'never ruled on')}{phase}"] = lost.get(
+                    f"{outcome.get(float(tt), 'never ruled on')}{phase}", 0) + 1
             # actuator and load cell: spikes, single and runs of 2-3
             for ch, x, size in (("actuator", r.actuator_d.copy(), 0.25 * u.IN),):
                 if x is None:
@@ -289,6 +303,7 @@ def _outliers():
         for key, (a, b) in tally.items():
             res[f"outlier_{'false_rejection' if '_good' in key else 'recall'}_{key}_{cond}"] = \
                 round(a / b, 4) if b else None
+        res[f"outlier_encoder_good_lost_by_reason_{cond}"] = dict(sorted(lost.items()))
     _CACHE["out"] = res
     return res
 

@@ -7,9 +7,15 @@ is either used or counted as rejected with a reason (:attr:`counts`).
 
 Encoder outliers, in order: the streaming glitch filter (:mod:`.glitch`), whose flag the corner
 filter's prediction may overrule (``glitch_veto``); the held-value gate (:meth:`CornerPipeline._held`,
-``held_motion``); then the corner filter's own innovation gate, with its gate recovery. Each
-rejection is counted with its reason (``encoder:rejected:glitch``, ``held value``, ``innovation
-gate``, ``not ready``); a rejected sample is not used and the filter predicts across it.
+``held_motion``, with the filter's rate or the data's own trend as witnesses, ``held_trend``); then
+the corner filter's own innovation gate. A sample that gate refuses is taken after all when it and
+the next samples fit one torque step (:meth:`CornerPipeline._manoeuvre`: an impulse's onset is
+motion, not an outlier). The gate recovery is consistent (:meth:`CornerPipeline._agree`): where
+the samples refused in a row agree with each other (one smooth motion) the filter re-seeds on them
+at once (the glitch filter re-based on them too); where they disagree (a ramp, a run) it waits,
+counted, up to a bounded lock-out. Each rejection is counted with its reason
+(``encoder:rejected:glitch``, ``held value``, ``innovation gate``, ``not ready``); a rejected
+sample is not used and the filter predicts across it.
 
 Timing: the glitch filter needs two later encoder samples before it rules on one, so
 estimates are produced for sample k when sample k+2 arrives (20 ms at 100 Hz). Load-cell
