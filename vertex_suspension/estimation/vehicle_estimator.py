@@ -124,6 +124,16 @@ class VehicleEstimator:
         #: the offset's floor from the rest angle's quantisation (:func:`.corner.offset_quantisation_sigma`)
         self._offset_floor = [offset_quantisation_sigma(self.pipelines[c].model) for c in cs]
         self._offset_at = self._dest[:, F.ROW.index("actuator_offset")].tolist()
+        # the compiled frames' (:meth:`_rows_compiled`) buffers, reused from message to message
+        # (the frames' lists are copies), and its cached per-corner constants
+        self._name_lists = [self._names[topic] for topic, _ in zip(TOPICS, self._spans)]
+        self._theta_at_a = np.array(self._theta_at, np.int64)
+        self._V, self._SG = np.empty(self._size), np.empty(self._size)
+        self._VALID = np.zeros(self._size, np.bool_)
+        self._status, self._bad, self._floor = np.zeros(nc, np.int64), np.zeros(nc, np.bool_), np.zeros(nc)
+        self._frames_key: list | None = None
+        from .ukf import PROCESS_NONFINITE
+        self._nonfinite = PROCESS_NONFINITE
 
     def reset(self, reason: str = "requested") -> None:
         self.counts[f"reset:{reason}"] += 1
@@ -306,16 +316,49 @@ class VehicleEstimator:
         three flat buffers laid out by :mod:`.frames` (topic by topic: estimates, forces,
         margins, regime; corner by corner inside each), each corner's row by its
         :meth:`~.corner.CornerEstimator.nowcast_row`; the frames' lists are slices of those
-        buffers."""
+        buffers. With every corner on the compiled backend the rows, the plausibility check
+        and the offset floor's table are one compiled call (:mod:`.fastframes`), the same
+        numbers as the corner-by-corner path."""
         t = self._t(stamp_ns)
-        V = np.full(self._size, np.nan)
-        SG = self._sg_template.copy()
-        VALID = np.zeros(self._size, np.bool_)
         ms = self.settings.margins
         if self._mset_of is not ms:
             self._mset = margin_limits(ms)
             self._mset_of = ms
         mset = self._mset
+        if self._compiled_frames():
+            V, SG, VALID, has, floor = self._rows_compiled(t, stamp_ns, ms.strap_tension_rating, mset)
+        else:
+            V, SG, VALID, has, floor = self._rows_by_corner(t, stamp_ns, ms.strap_tension_rating, mset)
+        for j, fl in enumerate(floor):
+            if fl == fl:                                  # finite theta: the offset's floor at it
+                k = self._offset_at[j]
+                SG[k] = math.hypot(SG[k], fl)
+        monitored = self.settings.pipeline.monitor is not None
+        if self._consider is not None or monitored:
+            self._honesty(V, SG, VALID)
+        vals, sigs, valid = V.tolist(), SG.tolist(), VALID.tolist()
+        thetas = {c: vals[self._theta_at[j]] for c, j in has}
+        out = []
+        for topic, names, (a, b) in zip(TOPICS, self._name_lists, self._spans):
+            out.append(Frame(topic, stamp_ns, names.copy(), vals[a:b], sigs[a:b], valid[a:b]))
+        if monitored:
+            self._consistency_entries(out[3], stamp_ns)
+        veh = Frame("vehicle", stamp_ns, [], [], [], [])
+        self._vehicle_frame(veh, stamp_ns, thetas)
+        out.append(veh)
+        return out
+
+    def _implausible(self, VALID: np.ndarray, j: int) -> None:
+        """An output of corner j outside its physical range: all its outputs invalid (counted)."""
+        VALID[self._corner_of == j] = False
+        self.counts[f"{self.corner_names[j]}:outputs invalid:implausible"] += 1
+
+    def _rows_by_corner(self, t: float, stamp_ns: int, strap: float, mset: np.ndarray):
+        """The corner rows, corner after corner (any backend): the buffers, the corners with a
+        valid estimate, and the offset floor's table value at each corner's theta (NaN: none)."""
+        V = np.full(self._size, np.nan)
+        SG = self._sg_template.copy()
+        VALID = np.zeros(self._size, np.bool_)
         has = []
         for j, c in enumerate(self.corner_names):
             est = self.pipelines[c].estimator
@@ -324,7 +367,7 @@ class VehicleEstimator:
             # prediction horizon (bounded work per message, whatever the stamp)
             if not (est.initialised and A.nowcast_span_ok(t, est.t, est.settings.max_predict)):
                 continue
-            got = est.nowcast_row(t, ok, self._dest_rows[j], V, SG, VALID, ms.strap_tension_rating, mset)
+            got = est.nowcast_row(t, ok, self._dest_rows[j], V, SG, VALID, strap, mset)
             if got and ok:
                 has.append((c, j))
         # an output outside its physical range (or not finite) is never valid: such a corner has
@@ -332,27 +375,68 @@ class VehicleEstimator:
         bad = VALID & ~((V >= self._lo) & (V <= self._hi))
         if bad.any():
             for j in np.unique(self._corner_of[bad]).tolist():
-                VALID[self._corner_of == j] = False
-                self.counts[f"{self.corner_names[j]}:outputs invalid:implausible"] += 1
+                self._implausible(VALID, j)
             has = [(c, j) for c, j in has if VALID[self._theta_at[j]]]
-        for j, (th_grid, floor) in enumerate(self._offset_floor):
-            k, th = self._offset_at[j], V[self._theta_at[j]]
-            if th == th:                                  # finite theta: the offset's floor at it
-                SG[k] = math.hypot(SG[k], float(np.interp(th, th_grid, floor)))
-        monitored = self.settings.pipeline.monitor is not None
-        if self._consider is not None or monitored:
-            self._honesty(V, SG, VALID)
-        vals, sigs, valid = V.tolist(), SG.tolist(), VALID.tolist()
-        thetas = {c: vals[self._theta_at[j]] for c, j in has}
-        out = []
-        for topic, (a, b) in zip(TOPICS, self._spans):
-            out.append(Frame(topic, stamp_ns, list(self._names[topic]), vals[a:b], sigs[a:b], valid[a:b]))
-        if monitored:
-            self._consistency_entries(out[3], stamp_ns)
-        veh = Frame("vehicle", stamp_ns, [], [], [], [])
-        self._vehicle_frame(veh, stamp_ns, thetas)
-        out.append(veh)
-        return out
+        floor = []
+        for j, (th_grid, fl) in enumerate(self._offset_floor):
+            th = V[self._theta_at[j]]
+            floor.append(float(np.interp(th, th_grid, fl)) if th == th else math.nan)
+        return V, SG, VALID, has, floor
+
+    def _compiled_frames(self) -> bool:
+        """Every corner's filter on the compiled backend (:class:`~.fastukf.NumbaCorner`); the
+        constant per-corner arguments of :func:`~.fastframes.nowcast_frames` cached for them."""
+        ests = [self.pipelines[c].estimator for c in self.corner_names]
+        key = self._frames_key
+        if key is not None and all(a is e.backend and b is e.ufilter for (a, b), e in zip(key, ests)):
+            return True
+        self._frames_key = None
+        if not ests or any(e.backend.name != "numba" for e in ests):
+            return False
+        from . import fastframes as FF
+        const = np.zeros((len(ests), 3))
+        for j, e in enumerate(ests):
+            const[j, FF.C_SCALE_SQ] = e.ufilter.scale_sq
+            const[j, FF.C_RATING] = e.backend.rating
+            const[j, FF.C_THETA_LO] = e.backend.theta_lo
+        self._frames_const = (tuple(e.ufilter.Wm for e in ests), tuple(e.ufilter.Wc for e in ests),
+                              tuple(e.backend.pv for e in ests),
+                              tuple(np.ascontiguousarray(g, np.float64) for g, _ in self._offset_floor),
+                              tuple(np.ascontiguousarray(f, np.float64) for _, f in self._offset_floor), const)
+        self._frames_key = [(e.backend, e.ufilter) for e in ests]
+        self._frames_kernel = FF.nowcast_frames
+        return True
+
+    def _rows_compiled(self, t: float, stamp_ns: int, strap: float, mset: np.ndarray):
+        """:meth:`_rows_by_corner` in one call of :func:`~.fastframes.nowcast_frames`."""
+        ests = [self.pipelines[c].estimator for c in self.corner_names]
+        dyn = []
+        for c, est in zip(self.corner_names, ests):
+            a, s = est.actuator, est.settings
+            active = est.initialised and A.nowcast_span_ok(t, est.t, s.max_predict)
+            dyn.append((est.t if active else 0.0, a.lo, a.hi, not self._stale(c, stamp_ns), active,
+                        s.max_substep, a.lag))
+        Wms, Wcs, pvs, grids, floors, const = self._frames_const
+        V, SG, VALID = self._V, self._SG, self._VALID
+        status, bad, floor = self._status, self._bad, self._floor
+        self._frames_kernel(tuple(e.ufilter.x for e in ests), tuple(e.ufilter.P for e in ests),
+                            tuple(e.actuator.buf for e in ests), Wms, Wcs, pvs,
+                            tuple(e.backend.qpar for e in ests), grids, floors, const, np.array(dyn, np.float64),
+                            t, strap, mset, self._dest, self._sg_template, self._lo, self._hi, self._corner_of,
+                            self._theta_at_a, V, SG, VALID, status, bad, floor)
+        has = []
+        for j, st in enumerate(status.tolist()):
+            if st == 0 or st == -1 or st == self._nonfinite:
+                continue
+            from .fastukf import _raise_sigma
+            _raise_sigma(st)
+        implausible = bad.tolist()
+        for j, c in enumerate(self.corner_names):
+            if implausible[j]:
+                self.counts[f"{c}:outputs invalid:implausible"] += 1
+            elif status[j] == 0 and dyn[j][3]:
+                has.append((c, j))
+        return V, SG, VALID, has, floor.tolist()
 
     # -- estimator honesty (consider term, model-gap monitor): post-processing of the buffers ------
     #: the force margins the consider term widens, and the force each is the margin of
