@@ -132,6 +132,10 @@ class VehicleEstimator:
         self._VALID = np.zeros(self._size, np.bool_)
         self._status, self._bad, self._floor = np.zeros(nc, np.int64), np.zeros(nc, np.bool_), np.zeros(nc)
         self._frames_key: list | None = None
+        self._pipeline_list = [self.pipelines[c] for c in cs]
+        #: the rover's constants of the vehicle quantities (the first corner's, as the corners share them)
+        self._rover = self.config.corner(cs[0]).rover if cs else None
+        self._rover_g_mass = (self._rover.g, self._rover.total_mass) if cs else (math.nan, math.nan)
         from .ukf import PROCESS_NONFINITE
         self._nonfinite = PROCESS_NONFINITE
 
@@ -385,7 +389,8 @@ class VehicleEstimator:
 
     def _compiled_frames(self) -> bool:
         """Every corner's filter on the compiled backend (:class:`~.fastukf.NumbaCorner`); the
-        constant per-corner arguments of :func:`~.fastframes.nowcast_frames` cached for them."""
+        constant per-corner arguments of :func:`~.fastframes.nowcast_frames` cached for them
+        (while every corner keeps its filter and backend: a reset or a new model rebuilds them)."""
         ests = [self.pipelines[c].estimator for c in self.corner_names]
         key = self._frames_key
         if key is not None and all(a is e.backend and b is e.ufilter for (a, b), e in zip(key, ests)):
@@ -403,39 +408,50 @@ class VehicleEstimator:
                               tuple(e.backend.pv for e in ests),
                               tuple(np.ascontiguousarray(g, np.float64) for g, _ in self._offset_floor),
                               tuple(np.ascontiguousarray(f, np.float64) for _, f in self._offset_floor), const)
+        self._frames_ests = ests
         self._frames_key = [(e.backend, e.ufilter) for e in ests]
         self._frames_kernel = FF.nowcast_frames
         return True
 
     def _rows_compiled(self, t: float, stamp_ns: int, strap: float, mset: np.ndarray):
         """:meth:`_rows_by_corner` in one call of :func:`~.fastframes.nowcast_frames`."""
-        ests = [self.pipelines[c].estimator for c in self.corner_names]
-        dyn = []
-        for c, est in zip(self.corner_names, ests):
-            a, s = est.actuator, est.settings
-            active = est.initialised and A.nowcast_span_ok(t, est.t, s.max_predict)
-            dyn.append((est.t if active else 0.0, a.lo, a.hi, not self._stale(c, stamp_ns), active,
-                        s.max_substep, a.lag))
+        ests = self._frames_ests
+        timeout = self.settings.stale_timeout
+        dyn, xs, Ps, bufs, qpars = [], [], [], [], []
+        for est, pipe in zip(ests, self._pipeline_list):
+            a, s, f = est.actuator, est.settings, est.ufilter
+            # not stale (:meth:`_stale`, the same ages: t is its (stamp - epoch) * 1e-9)
+            acc = pipe.accepted_t
+            enc, act = acc["encoder"], acc["actuator"]
+            ok = enc is not None and act is not None and not t - enc > timeout and not t - act > timeout
+            t_f = est.t
+            active = est.initialised and A.nowcast_span_ok(t, t_f, s.max_predict)
+            dyn.append((t_f if active else 0.0, a.lo, a.hi, ok, active, s.max_substep, a.lag))
+            xs.append(f.x)
+            Ps.append(f.P)
+            bufs.append(a.buf)
+            qpars.append(est.backend.qpar)
         Wms, Wcs, pvs, grids, floors, const = self._frames_const
         V, SG, VALID = self._V, self._SG, self._VALID
         status, bad, floor = self._status, self._bad, self._floor
-        self._frames_kernel(tuple(e.ufilter.x for e in ests), tuple(e.ufilter.P for e in ests),
-                            tuple(e.actuator.buf for e in ests), Wms, Wcs, pvs,
-                            tuple(e.backend.qpar for e in ests), grids, floors, const, np.array(dyn, np.float64),
-                            t, strap, mset, self._dest, self._sg_template, self._lo, self._hi, self._corner_of,
-                            self._theta_at_a, V, SG, VALID, status, bad, floor)
+        self._frames_kernel(tuple(xs), tuple(Ps), tuple(bufs), Wms, Wcs, pvs, tuple(qpars), grids, floors, const,
+                            np.array(dyn, np.float64), t, strap, mset, self._dest, self._sg_template, self._lo,
+                            self._hi, self._corner_of, self._theta_at_a, V, SG, VALID, status, bad, floor)
+        codes = status.tolist()
+        for st in codes:
+            if st != 0 and st != -1 and st != self._nonfinite:
+                from .fastukf import _raise_sigma
+                _raise_sigma(st)            # the reference's error, at the first corner that has it
         has = []
-        for j, st in enumerate(status.tolist()):
-            if st == 0 or st == -1 or st == self._nonfinite:
-                continue
-            from .fastukf import _raise_sigma
-            _raise_sigma(st)
-        implausible = bad.tolist()
-        for j, c in enumerate(self.corner_names):
-            if implausible[j]:
-                self.counts[f"{c}:outputs invalid:implausible"] += 1
-            elif status[j] == 0 and dyn[j][3]:
-                has.append((c, j))
+        if bad.any():
+            implausible = bad.tolist()
+            for j, c in enumerate(self.corner_names):
+                if implausible[j]:
+                    self.counts[f"{c}:outputs invalid:implausible"] += 1
+                elif codes[j] == 0 and dyn[j][3]:
+                    has.append((c, j))
+        else:
+            has = [(c, j) for j, c in enumerate(self.corner_names) if codes[j] == 0 and dyn[j][3]]
         return V, SG, VALID, has, floor.tolist()
 
     # -- estimator honesty (consider term, model-gap monitor): post-processing of the buffers ------
@@ -484,27 +500,28 @@ class VehicleEstimator:
                   and (stamp_ns - self._attitude_stamp) * 1e-9 <= self.settings.imu_timeout)
         value, ok = float("nan"), False
         if att_ok and len(thetas) >= 3:
-            r0 = self.config.corner(self.corner_names[0]).rover
-            value = self.vehicle_geometry.tipover_margin(thetas, *self._attitude, r0.g, r0.total_mass)  # type: ignore[misc]
+            g, total_mass = self._rover_g_mass
+            value = self.vehicle_geometry.tipover_margin(thetas, *self._attitude, g, total_mass)  # type: ignore[misc]
             ok = math.isfinite(value)
         att_ok = bool(att_ok)
+        nc = len(self._pipeline_list)
         frame.names.extend(self._vehicle_names)
         frame.values.append(value)
-        frame.values.extend([self.pipelines[c].model.params.load_share for c in self.corner_names])
+        frame.values.extend([p.model.params.load_share for p in self._pipeline_list])
         frame.sigmas.append(self.settings.imu_sigma if ok else float("nan"))
-        frame.sigmas.extend([0.0] * len(self.corner_names))
+        frame.sigmas.extend([0.0] * nc)
         frame.valid.append(ok)
-        frame.valid.extend([att_ok] * len(self.corner_names))
+        frame.valid.extend([att_ok] * nc)
 
     def _update_load_shares(self) -> None:
         """Attitude-dependent load share of each corner (rebuilds a corner model if it moved)."""
         if self._attitude is None or len(self.corner_names) < 3:
             return
         thetas = {}
-        for c in self.corner_names:
-            est = self.pipelines[c].estimator
+        for c, pipe in zip(self.corner_names, self._pipeline_list):
+            est = pipe.estimator
             thetas[c] = float(est.ufilter.x[0]) if est.initialised else self._theta_mid[c]
-        r = self.config.corner(self.corner_names[0]).rover
+        r = self._rover
         shares = self.vehicle_geometry.load_shares(thetas, *self._attitude, r.g)
         total = r.total_mass
         for c, share in shares.items():

@@ -59,8 +59,22 @@ class Series:
         n = len(self.names)
         if len(values) != n or len(sigmas) != n or len(valid) != n:
             raise ValueError(f"a frame of {len(values)}/{len(sigmas)}/{len(valid)} entries for {n} names")
-        # convert the whole row first: a bad entry raises before any column grows
         st = int(stamp)
+        if type(values) is list and type(sigmas) is list and type(valid) is list:
+            # the usual row (a frame's lists): array.fromlist leaves a column as it was when an
+            # entry does not convert, and the columns already grown are cut back, so a bad
+            # entry changes nothing here either (it raises below, as the conversion's path)
+            k = len(self.values)
+            try:
+                self.values.fromlist(values)
+                self.sigmas.fromlist(sigmas)
+                self.valid.fromlist(valid)               # bools (numpy bools go the other way)
+            except (TypeError, OverflowError):
+                del self.values[k:], self.sigmas[k:], self.valid[k:]
+            else:
+                self.stamps.append(st)
+                return
+        # convert the whole row first: a bad entry raises before any column grows
         v, s = array("d", values), array("d", sigmas)
         try:
             ok = array("b", valid)               # a list of bools (any int reads as its truth)
@@ -186,36 +200,44 @@ def run_replay(paths: Sequence[str | Path], params: dict[str, Any] | None = None
         bar = tqdm(total=total, unit="msg", desc="replay", mininterval=0.5, file=sys.stderr,
                    disable=None if total is None or total > 20000 else True)
     wrong_type: dict[str, str] = {}
+    # per message: the topic's role looked up once (input type, truth topic, swingarm, load
+    # cell), the adapter's callback called directly; the same order of steps as the node's
+    swingarm_topic, lc_prefix = M.SWINGARM_TOPIC, M.LOAD_CELL_PREFIX
+    counts = estimator.counts
+    dispatch = adapter.dispatch
+    stamp_of = M.stamp_ns
     t_wall = time.perf_counter()
     for bm in bags.read_messages(paths, reports=reports):
-        by_topic[bm.topic] += 1
+        topic = bm.topic
+        by_topic[topic] += 1
         if bar is not None:
             bar.update(1)
-        if bm.topic in inputs and bm.msgtype != inputs[bm.topic]:
-            # an input topic of another type: never decoded as the input it is not
-            estimator.counts[f"{bm.topic}:rejected:wrong type {bm.msgtype} (expected {inputs[bm.topic]})"] += 1
-            wrong_type[bm.topic] = bm.msgtype
+        want = inputs.get(topic)
+        if want is not None:
+            if bm.msgtype != want:
+                # an input topic of another type: never decoded as the input it is not
+                counts[f"{topic}:rejected:wrong type {bm.msgtype} (expected {want})"] += 1
+                wrong_type[topic] = bm.msgtype
+                continue
+        elif topic not in truth_topic:
             continue
-        if bm.topic in inputs or bm.topic in truth_topic:
-            if writer is not None:
-                writer.write_raw(bm.topic, bm.msgtype, bm.log_ns, bm.raw)
-        else:
-            continue
+        if writer is not None:
+            writer.write_raw(topic, bm.msgtype, bm.log_ns, bm.raw)
         try:
             msg = bm.decoded          # the fast reader for the input types, else rosbags
         except Exception as exc:  # noqa: BLE001 - an undecodable record is counted, not fatal
-            estimator.counts[f"{bm.topic}:rejected:cannot deserialise ({type(exc).__name__})"] += 1
+            counts[f"{topic}:rejected:cannot deserialise ({type(exc).__name__})"] += 1
             continue
-        if bm.topic in truth_topic:
+        if want is None:              # a truth topic
             try:
                 st, names, vals, sig, ok = M.joint_state_fields(msg)
-                truth[truth_topic[bm.topic]].add(st, names, vals, sig, ok)
+                truth[truth_topic[topic]].add(st, names, vals, sig, ok)
             except Exception as exc:  # noqa: BLE001 - a malformed truth record is counted, not fatal
-                estimator.counts[f"{bm.topic}:rejected:malformed truth ({type(exc).__name__})"] += 1
+                counts[f"{topic}:rejected:malformed truth ({type(exc).__name__})"] += 1
             continue
-        if bm.topic == M.SWINGARM_TOPIC:
+        if topic == swingarm_topic:
             try:
-                st = M.stamp_ns(msg.header)
+                st = stamp_of(msg.header)
                 pos = msg.position
                 if type(pos) is np.ndarray and pos.dtype == np.float64 and pos.ndim == 1:
                     pos = pos.tolist()           # the same floats (float(v) of each)
@@ -225,14 +247,14 @@ def run_replay(paths: Sequence[str | Path], params: dict[str, Any] | None = None
                     col[1].append(float(v))
             except Exception:  # noqa: BLE001 - the adapter counts it
                 pass
-        elif bm.topic.startswith(M.LOAD_CELL_PREFIX):
+        elif topic.startswith(lc_prefix):
             try:
-                c = bm.topic[len(M.LOAD_CELL_PREFIX):]
-                load_cell[c][0].append(M.stamp_ns(msg.header))
+                c = topic[len(lc_prefix):]
+                load_cell[c][0].append(stamp_of(msg.header))
                 load_cell[c][1].append(float(msg.wrench.force.x))
             except Exception:  # noqa: BLE001
                 pass
-        frames = adapter.dispatch(bm.topic, msg)
+        frames = dispatch(topic, msg)
         if not frames:
             continue
         sink(frames)
