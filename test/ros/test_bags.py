@@ -147,3 +147,35 @@ def test_fast_reader_leaves_bad_records_to_rosbags():
     diag = M.diagnostic_array(T, 10**18, {"fr": {"level": "OK", "message": "x"}})
     raw_d = bytes(bags.typestore().serialize_cdr(diag, M.DIAGNOSTIC_ARRAY))
     assert bags.decode(raw_d, M.DIAGNOSTIC_ARRAY).status[0].message == "x"
+
+
+def test_joint_state_cdr_is_the_typestores():
+    """The output frames' serialiser against rosbags' ``serialize_cdr`` of the same message:
+    the same bytes, for random name lists (empty ones, every alignment), values (NaN, inf,
+    -0.0), validity, stamps and frame ids, and empty arrays; and the fast reader reads it back."""
+    T, ts = bags.rosbags_types(), bags.typestore()
+    rng = np.random.default_rng(7)
+    specials = [np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-300]
+    for trial in range(400):
+        k = int(rng.choice([0, 1, 2, 3, 5, 16, 21]))
+        names = ["".join(rng.choice(list("abcxyz/_0"), size=int(rng.integers(0, 10)))) for _ in range(k)]
+        vals = [float(rng.choice(specials)) if rng.random() < 0.2 else float(rng.normal(0, 1e3)) for _ in range(k)]
+        sig = [abs(v) for v in reversed(vals)]
+        ok = [bool(rng.random() < 0.5) for _ in range(k)]
+        stamp = int(rng.integers(0, 2**31 - 1)) * 10**9 + int(rng.integers(0, 10**9))
+        fid = "" if trial % 3 else "base_link"[: trial % 10]
+        f = Frame("estimates", stamp, names, vals, sig, ok)
+        fields = M.frame_fields(f)
+        msg = T.JointState(header=M.header(T, stamp, fid), name=fields["name"],
+                           position=T.array(fields["position"]), velocity=T.array(fields["velocity"]),
+                           effort=T.array(fields["effort"]))
+        want = ts.serialize_cdr(msg, M.JOINT_STATE)
+        got = bags.joint_state_cdr(stamp, names, vals, sig, [1.0 if v else 0.0 for v in ok], fid)
+        assert got == want, (trial, k)
+        back = bags.decode(got, M.JOINT_STATE)
+        assert M.stamp_ns(back.header) == stamp and list(back.name) == names
+        np.testing.assert_array_equal(back.position, np.array(vals, float))
+    # arrays of different lengths (velocity and effort empty: a plain joint state)
+    msg = T.JointState(header=M.header(T, 5), name=["a", "bb"], position=T.array([1.0, 2.0]),
+                       velocity=T.array([]), effort=T.array([]))
+    assert bags.joint_state_cdr(5, ["a", "bb"], [1.0, 2.0], [], []) == ts.serialize_cdr(msg, M.JOINT_STATE)

@@ -124,13 +124,9 @@ class VehicleEstimator:
         #: the offset's floor from the rest angle's quantisation (:func:`.corner.offset_quantisation_sigma`)
         self._offset_floor = [offset_quantisation_sigma(self.pipelines[c].model) for c in cs]
         self._offset_at = self._dest[:, F.ROW.index("actuator_offset")].tolist()
-        # the compiled frames' (:meth:`_rows_compiled`) buffers, reused from message to message
-        # (the frames' lists are copies), and its cached per-corner constants
+        # the compiled frames' (:meth:`_rows_compiled`) arguments: its cached per-corner constants
         self._name_lists = [self._names[topic] for topic, _ in zip(TOPICS, self._spans)]
         self._theta_at_a = np.array(self._theta_at, np.int64)
-        self._V, self._SG = np.empty(self._size), np.empty(self._size)
-        self._VALID = np.zeros(self._size, np.bool_)
-        self._status, self._bad, self._floor = np.zeros(nc, np.int64), np.zeros(nc, np.bool_), np.zeros(nc)
         self._frames_key: list | None = None
         self._pipeline_list = [self.pipelines[c] for c in cs]
         #: the rover's constants of the vehicle quantities (the first corner's, as the corners share them)
@@ -333,14 +329,16 @@ class VehicleEstimator:
             V, SG, VALID, has, floor = self._rows_compiled(t, stamp_ns, ms.strap_tension_rating, mset)
         else:
             V, SG, VALID, has, floor = self._rows_by_corner(t, stamp_ns, ms.strap_tension_rating, mset)
+        vals = V.tolist()                                 # (nothing below changes a value)
         for j, fl in enumerate(floor):
-            if fl == fl:                                  # finite theta: the offset's floor at it
+            th = vals[self._theta_at[j]]
+            if th == th:                                  # finite theta: the offset's floor at it
                 k = self._offset_at[j]
                 SG[k] = math.hypot(SG[k], fl)
         monitored = self.settings.pipeline.monitor is not None
         if self._consider is not None or monitored:
             self._honesty(V, SG, VALID)
-        vals, sigs, valid = V.tolist(), SG.tolist(), VALID.tolist()
+        sigs, valid = SG.tolist(), VALID.tolist()
         thetas = {c: vals[self._theta_at[j]] for c, j in has}
         out = []
         for topic, names, (a, b) in zip(TOPICS, self._name_lists, self._spans):
@@ -432,8 +430,10 @@ class VehicleEstimator:
             bufs.append(a.buf)
             qpars.append(est.backend.qpar)
         Wms, Wcs, pvs, grids, floors, const = self._frames_const
-        V, SG, VALID = self._V, self._SG, self._VALID
-        status, bad, floor = self._status, self._bad, self._floor
+        # fresh buffers per call (the kernel fills them): nothing shared between two callers
+        nc, size = len(ests), self._size
+        V, SG, VALID = np.empty(size), np.empty(size), np.empty(size, np.bool_)
+        status, bad, floor = np.empty(nc, np.int64), np.empty(nc, np.bool_), np.empty(nc)
         self._frames_kernel(tuple(xs), tuple(Ps), tuple(bufs), Wms, Wcs, pvs, tuple(qpars), grids, floors, const,
                             np.array(dyn, np.float64), t, strap, mset, self._dest, self._sg_template, self._lo,
                             self._hi, self._corner_of, self._theta_at_a, V, SG, VALID, status, bad, floor)

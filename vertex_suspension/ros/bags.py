@@ -27,6 +27,8 @@ import functools
 import heapq
 import json
 import struct
+import sys
+from array import array
 from collections import namedtuple
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -634,6 +636,51 @@ def count_messages(paths: Sequence[str | Path], topics: Iterable[str] | None = N
 
 
 # -- writing ------------------------------------------------------------------------------------
+_BIG_ENDIAN = sys.byteorder != "little"
+#: the CDR of recent name lists (their count, strings and padding; 4-aligned at both ends), by list
+_NAME_CDR: dict[tuple[str, ...], bytes] = {}
+
+
+def _names_cdr(names: Sequence[str]) -> bytes:
+    key = tuple(names)
+    block = _NAME_CDR.get(key)
+    if block is None:
+        out = bytearray(_U32.pack(len(key)))
+        for n in key:
+            b = n.encode()
+            out += _U32.pack(len(b) + 1) + b + b"\x00"
+            out += b"\x00" * (-len(out) & 3)
+        if len(_NAME_CDR) >= 64:
+            _NAME_CDR.pop(next(iter(_NAME_CDR)))
+        block = _NAME_CDR[key] = bytes(out)
+    return block
+
+
+def joint_state_cdr(stamp_ns: int, names: Sequence[str], position: Sequence[float], velocity: Sequence[float],
+                    effort: Sequence[float], frame_id: str = "") -> bytes:
+    """``sensor_msgs/msg/JointState`` in little-endian CDR, the bytes the rosbags typestore's
+    ``serialize_cdr`` gives for the same message (``test_joint_state_cdr_is_the_typestores``):
+    the output frames' serialiser, without building a message object per frame."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    fid = frame_id.encode()
+    out = bytearray(b"\x00\x01\x00\x00")
+    out += _TIME.pack(sec, nsec)
+    out += _U32.pack(len(fid) + 1) + fid + b"\x00"
+    out += b"\x00" * (-(len(out) - 4) & 3)
+    out += _names_cdr(names)
+    for seq in (position, velocity, effort):
+        n = len(seq)
+        out += b"\x00" * (-(len(out) - 4) & 3)
+        out += _U32.pack(n)
+        if n:
+            out += b"\x00" * (-(len(out) - 4) & 7)
+            a = array("d", seq)
+            if _BIG_ENDIAN:
+                a.byteswap()
+            out += a.tobytes()
+    return bytes(out)
+
+
 def _crc_mcap_writer():
     """rosbags' MCAP storage writer with each chunk's CRC filled in (rosbags writes 0, "no
     CRC", so damage inside a chunk could not be detected): the CRC-32 of the uncompressed chunk

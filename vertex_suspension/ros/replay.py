@@ -204,6 +204,7 @@ def run_replay(paths: Sequence[str | Path], params: dict[str, Any] | None = None
     # cell), the adapter's callback called directly; the same order of steps as the node's
     swingarm_topic, lc_prefix = M.SWINGARM_TOPIC, M.LOAD_CELL_PREFIX
     counts = estimator.counts
+    joint_state_cdr = bags.joint_state_cdr
     dispatch = adapter.dispatch
     stamp_of = M.stamp_ns
     t_wall = time.perf_counter()
@@ -262,8 +263,12 @@ def run_replay(paths: Sequence[str | Path], params: dict[str, Any] | None = None
         first_stamp = stamp if first_stamp is None else first_stamp
         last_stamp = stamp
         if writer is not None:
+            # the frames' JointState bytes written as they are (the typestore's bytes, without a
+            # message object per frame: bags.joint_state_cdr)
             for f in frames:
-                writer.write(M.OUTPUT_TOPICS[f.topic], M.JOINT_STATE, bm.log_ns, M.joint_state(types, f))
+                writer.write_raw(M.OUTPUT_TOPICS[f.topic], M.JOINT_STATE, bm.log_ns,
+                                 joint_state_cdr(f.stamp_ns, f.names, f.values, f.sigmas,
+                                                 [1.0 if v else 0.0 for v in f.valid]))
         if next_diag is None or stamp >= next_diag or stamp < next_diag - 2 * diag_period_ns:
             next_diag = stamp + diag_period_ns
             if writer is not None:
