@@ -8,6 +8,11 @@
   1; one replay takes about 13 s on the shared 2-core machine). The wall time includes reading
   and decoding the bag (the replay's fast CDR reader) and loading the cached numba kernels on
   the first messages. Target: at least 20.
+
+Where the time goes, stage by stage: ``python benchmarks/replay_stages.py [BAG] [--cpu]`` (a
+profile, not collected by ``run.py``). To compare two trees, run this figure from each in
+turn, alternating, in one session: the machine is shared, so only the ratio and the medians of
+one session say anything.
 """
 from __future__ import annotations
 
