@@ -73,25 +73,42 @@ def _scan_nuisance(ev: Evaluator, pr: Problem, x: np.ndarray) -> np.ndarray:
     from linear in it (the travel limits, the SEE's kink, stiction), so a least-squares fit of
     the excitation from a single guess can stall in a local minimum that a candidate effect
     then "explains"; the grid start removes that."""
-    from .model import Item
-    if not ev.R:
-        return x
+    return _scan_nuisance_many([(ev, pr, x)])[0]
+
+
+def _scan_nuisance_many(jobs: Sequence[tuple[Evaluator, Problem, np.ndarray]]) -> list[np.ndarray]:
+    """:func:`_scan_nuisance` of several datasets (training and held-out) in one batched
+    integration."""
+    from .model import Item, evaluate_many
     grid = [(a, b) for a in SCAN_IMPULSES for b in SCAN_DURATIONS]
-    cols = [(pr.names.index(f"run{r}.impulse"), pr.names.index(f"run{r}.duration")) for r in range(ev.R)]
-    xs = [x]                                   # the guess itself competes with the grid
-    for a, b in grid:
-        xg = x.copy()
-        for ia, ib in cols:
-            xg[ia], xg[ib] = a, b
-        xs.append(np.clip(xg, pr.lo, pr.hi))
-    parts = ev.evaluate([Item(pr, xg, False, list(range(ev.R))) for xg in xs])
-    out = x.copy()
-    for r, (ia, ib) in enumerate(cols):
-        cost = np.array([float(np.sum(np.asarray(q["runs"][r], float) ** 2)) for q in parts])
-        cost[~np.isfinite(cost)] = np.inf
-        j = int(np.argmin(cost))
-        out[ia], out[ib] = xs[j][ia], xs[j][ib]
-    return out
+    reqs, meta = [], []
+    for ev, pr, x in jobs:
+        if not ev.R:
+            continue
+        cols = [(pr.names.index(f"run{r}.impulse"), pr.names.index(f"run{r}.duration")) for r in range(ev.R)]
+        xs = [x]                                   # the guess itself competes with the grid
+        for a, b in grid:
+            xg = x.copy()
+            for ia, ib in cols:
+                xg[ia], xg[ib] = a, b
+            xs.append(np.clip(xg, pr.lo, pr.hi))
+        reqs.append((ev, [Item(pr, xg, False, list(range(ev.R))) for xg in xs]))
+        meta.append((cols, xs))
+    results = iter(zip(evaluate_many(reqs), meta))
+    outs = []
+    for ev, pr, x in jobs:
+        if not ev.R:
+            outs.append(x)
+            continue
+        parts, (cols, xs) = next(results)
+        out = x.copy()
+        for r, (ia, ib) in enumerate(cols):
+            cost = np.array([float(np.sum(np.asarray(q["runs"][r], float) ** 2)) for q in parts])
+            cost[~np.isfinite(cost)] = np.inf
+            j = int(np.argmin(cost))
+            out[ia], out[ib] = xs[j][ia], xs[j][ib]
+        outs.append(out)
+    return outs
 
 
 def _gap(blocks: Sequence[np.ndarray]) -> float:
@@ -216,8 +233,8 @@ def _grid_starts(ev: Evaluator, pr: Problem, x0: np.ndarray, ev_cols: np.ndarray
     return out
 
 
-def _fit_nuisance(ev: Evaluator, problems_x: list[tuple[Problem, np.ndarray]], global_free: bool,
-                  bar, max_iter: int = 12) -> list[FitState]:
+def _fit_nuisance(ev: Evaluator | Sequence[Evaluator], problems_x: list[tuple[Problem, np.ndarray]],
+                  global_free: bool, bar, max_iter: int = 12) -> list[FitState]:
     states = []
     for pr, x in problems_x:
         free = np.ones(pr.lo.size, bool) if global_free else (pr.kind >= 0)
@@ -242,14 +259,14 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
     # 1. baseline -------------------------------------------------------------------------
     bar.set_description("baseline")
     pt0, ph0 = ev_t.problem([]), ev_h.problem([])
-    xt0 = _scan_nuisance(ev_t, pt0, pt0.with_nuisance(pt0.null, _initial_nuisance(ev_t)))
-    xh0 = _scan_nuisance(ev_h, ph0, ph0.with_nuisance(ph0.null, _initial_nuisance(ev_h)))
-    base_t, = _fit_nuisance(ev_t, [(pt0, xt0)], True, bar, 6)
-    base_h, = _fit_nuisance(ev_h, [(ph0, xh0)], True, bar, 6)
+    # the training and the held-out baselines are independent fits, run in lockstep: each
+    # iteration integrates both datasets' runs in one batch
+    xt0, xh0 = _scan_nuisance_many([(ev_t, pt0, pt0.with_nuisance(pt0.null, _initial_nuisance(ev_t))),
+                                    (ev_h, ph0, ph0.with_nuisance(ph0.null, _initial_nuisance(ev_h)))])
+    base_t, base_h = _fit_nuisance([ev_t, ev_h], [(pt0, xt0), (ph0, xh0)], True, bar, 6)
     if ev_t.despike(base_t.blocks) + ev_h.despike(base_h.blocks):
         pass
-    base_t, = _fit_nuisance(ev_t, [(pt0, base_t.x)], True, bar, 10)
-    base_h, = _fit_nuisance(ev_h, [(ph0, base_h.x)], True, bar, 10)
+    base_t, base_h = _fit_nuisance([ev_t, ev_h], [(pt0, base_t.x), (ph0, base_h.x)], True, bar, 10)
     timing["baseline_s"] = time.perf_counter() - t_start
     # 2. linear screening at the null, then the nonlinear fits ------------------------------
     bar.set_description("screening")

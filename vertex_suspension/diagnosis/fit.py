@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from .model import Evaluator, Item, Problem
+from .model import Evaluator, Item, Problem, evaluate_many
 
 
 def assemble(ev: Evaluator, parts: dict, base: list[np.ndarray] | None = None) -> list[np.ndarray]:
@@ -48,6 +48,7 @@ class FitState:
     cost: float = np.inf
     done: bool = False
     iterations: int = 0
+    checked: np.ndarray | None = field(default=None, repr=False)   #: the J last found not converged
 
     @property
     def r(self) -> np.ndarray:
@@ -59,12 +60,22 @@ def _steps(problem: Problem, x: np.ndarray, free: np.ndarray) -> np.ndarray:
     return np.where(x + h > problem.hi, -h, h) * free
 
 
-def eval_with_jacobian(ev: Evaluator, states: Sequence[FitState], xs: Sequence[np.ndarray],
+def _per_state(ev: "Evaluator | Sequence[Evaluator]", n: int) -> list[Evaluator]:
+    """The evaluator of each of n states: one for all, or one each."""
+    return list(ev) if isinstance(ev, (list, tuple)) else [ev] * n
+
+
+def eval_with_jacobian(ev: "Evaluator | Sequence[Evaluator]", states: Sequence[FitState], xs: Sequence[np.ndarray],
                        need_jac: Sequence[bool]) -> list[tuple[list[np.ndarray], np.ndarray | None]]:
-    items: list[Item] = []
-    index: list[tuple[int, int]] = []
-    allruns = list(range(ev.R))
+    """Residual blocks (and finite-difference Jacobians) of every state at its x. ``ev``: the
+    evaluator of all states, or a list with each state's (states of several datasets are then
+    evaluated in one batched integration, :func:`~.model.evaluate_many`)."""
+    evs = _per_state(ev, len(states))
+    requests: dict[int, tuple[Evaluator, list[Item], list[tuple[int, int]]]] = {}
     for s_i, (st, x, nj) in enumerate(zip(states, xs, need_jac)):
+        e = evs[s_i]
+        _, items, index = requests.setdefault(id(e), (e, [], []))
+        allruns = list(range(e.R))
         items.append(Item(st.problem, x, True, allruns))
         index.append((s_i, -1))
         if nj:
@@ -75,11 +86,14 @@ def eval_with_jacobian(ev: Evaluator, states: Sequence[FitState], xs: Sequence[n
                 k = st.problem.kind[j]
                 items.append(Item(st.problem, xj, bool(k == -1), allruns if k == -1 else [int(k)]))
                 index.append((s_i, int(j)))
-    parts = ev.evaluate(items)
+    reqs = list(requests.values())
+    results = evaluate_many([(e, items) for e, items, _ in reqs])
+    index = [ij for _, _, idx in reqs for ij in idx]
+    parts = [pr for res in results for pr in res]
     out: list[list] = [[None, None] for _ in states]
     for (s_i, j), pr in zip(index, parts):
         if j == -1:
-            out[s_i][0] = assemble(ev, pr)
+            out[s_i][0] = assemble(evs[s_i], pr)
     for s_i, (st, x, nj) in enumerate(zip(states, xs, need_jac)):
         if nj:
             out[s_i][1] = np.zeros((sum(b.size for b in out[s_i][0]), st.problem.lo.size))
@@ -88,7 +102,7 @@ def eval_with_jacobian(ev: Evaluator, states: Sequence[FitState], xs: Sequence[n
             st, x = states[s_i], xs[s_i]
             base = out[s_i][0]
             h = _steps(st.problem, x, st.free)[j]
-            col = np.concatenate(assemble(ev, pr, base)) - np.concatenate(base)
+            col = np.concatenate(assemble(evs[s_i], pr, base)) - np.concatenate(base)
             out[s_i][1][:, j] = col / h
     return [(a, b) for a, b in out]
 
@@ -148,25 +162,33 @@ def converged(st: FitState, rtol: float) -> bool:
     return gain < rtol * st.cost
 
 
-def lockstep_lm(ev: Evaluator, states: list[FitState], max_iter: int = 12, rtol: float = 3e-4,
-                progress: Callable[[], None] | None = None) -> list[FitState]:
-    """Fit every state's free parameters (in place)."""
+def lockstep_lm(ev: "Evaluator | Sequence[Evaluator]", states: list[FitState], max_iter: int = 12,
+                rtol: float = 3e-4, progress: Callable[[], None] | None = None) -> list[FitState]:
+    """Fit every state's free parameters (in place). ``ev``: the evaluator of all states, or a
+    list with each state's (the states of the training and the held-out data then share each
+    iteration's batched integration; every state keeps its own damping and acceptance, so each
+    follows the iterations it would alone)."""
     if not states:
         return states
-    first = eval_with_jacobian(ev, states, [s.x for s in states], [True] * len(states))
+    evs = _per_state(ev, len(states))
+    first = eval_with_jacobian(evs, states, [s.x for s in states], [True] * len(states))
     for st, (blocks, J) in zip(states, first):
         st.blocks, st.J, st.cost = blocks, J, _cost(blocks)
         if not np.isfinite(st.cost):
             st.done = True
     for _ in range(max_iter):
         for s in states:
-            if not s.done and converged(s, rtol):
-                s.done = True
-        active = [s for s in states if not s.done]
-        if not active:
+            # a state whose step was refused keeps its J and r: its test would say the same
+            if not s.done and s.J is not s.checked:
+                s.checked = s.J
+                if converged(s, rtol):
+                    s.done = True
+        act = [i for i, s in enumerate(states) if not s.done]
+        if not act:
             break
+        active = [states[i] for i in act]
         trial = [_step(s) for s in active]
-        res = eval_with_jacobian(ev, active, trial, [True] * len(active))
+        res = eval_with_jacobian([evs[i] for i in act], active, trial, [True] * len(active))
         for st, xt, (blocks, J) in zip(active, trial, res):
             st.iterations += 1
             c = _cost(blocks)

@@ -19,6 +19,7 @@ from ..model.params import CornerParams
 from ..model.statics import equilibrium
 from ..sim.synthetic import Recording, Scenario, SensorModel, record, sweep_scenario
 from ..sim import injected
+from .compiled import compiled as _compiled
 from .data import Dataset, from_recording
 from ..sim.sensor_effects import is_sensor_effect, sensor_model
 
@@ -80,6 +81,17 @@ def rover(p: CornerParams, effect, load_cell: bool, plugins: Sequence[Any] = ())
     return CornerModel(pc, extra=extra)
 
 
+def compiled(model: CornerModel) -> CornerModel:
+    """The model to integrate the rover with: its twin with the nominal part compiled
+    (:mod:`.compiled`, the same trajectories to about 1e-12; the recording's outputs keep the
+    reference model), except for a stick-slip rover (reset-integrator stiction), whose sweep is
+    decided by the last bits (a breakaway earlier or later by 1e-12 moves the whole stick-slip
+    pattern), so that its data stay the reference integration's exactly."""
+    if any(isinstance(e, injected.ResetIntegratorStiction) for e in model.elements):
+        return model
+    return _compiled(model)
+
+
 def _static_stiffness(model: CornerModel, theta: float, d: float) -> float:
     e = 1e-5
     q = [float(model.generalized_force(model.snapshot(np.array(theta + s), 0.0, d, 0.0))) for s in (e, -e)]
@@ -120,7 +132,7 @@ def _integrate_impulses(model: CornerModel, info: dict, magnitudes, durations, t
         for e in stateful:
             e.initial_torque = -q_other
     inputs = Inputs(lambda t: (d, np.zeros_like(d)), pulse(np.asarray(magnitudes), np.asarray(durations), onset))
-    return simulate(model, inputs, th0, 0.0, t_end, dt_out=0.01, substeps=10 if stateful else 4)
+    return simulate(compiled(model), inputs, th0, 0.0, t_end, dt_out=0.01, substeps=10 if stateful else 4)
 
 
 def simulate_impulses(model: CornerModel, angles_deg: Sequence[float], magnitudes, durations,
@@ -166,7 +178,7 @@ def generate_many(p: CornerParams, effect, jobs: Sequence[tuple[Protocol, int]],
             v = [a(t) for a in acts]
             return np.array([float(x[0]) for x in v]), np.array([float(x[1]) for x in v])
         t_end = max(scs[j].duration for j in sw)
-        traj = simulate(m_lc, Inputs(actuator), np.array([scs[j].theta0 for j in sw]), 0.0, t_end,
+        traj = simulate(compiled(m_lc), Inputs(actuator), np.array([scs[j].theta0 for j in sw]), 0.0, t_end,
                         dt_out=0.01, substeps=2)
         for i, j in enumerate(sw):
             pr = jobs[j][0]
@@ -213,7 +225,7 @@ def generate(p: CornerParams, effect, protocol: Protocol,
     if protocol.sweep_cycles > 0:
         m_lc = rover(p, effect, True, plugins)
         sc = sweep_scenario(m_lc, protocol.sweep_cycles, protocol.sweep_period, protocol.sweep_range_deg)
-        traj = simulate(m_lc, sc.inputs, sc.theta0, 0.0, sc.duration, dt_out=0.01, substeps=2)
+        traj = simulate(compiled(m_lc), sc.inputs, sc.theta0, 0.0, sc.duration, dt_out=0.01, substeps=2)
         rec = record(m_lc, sc, sensors, seed=int(rng.integers(1 << 31)), traj=traj)
         if recordings is not None:
             recordings.append(rec)

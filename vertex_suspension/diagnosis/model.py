@@ -26,6 +26,7 @@ from ..model.dynamics import CornerModel, Inputs, rk4_step, simulate
 from ..model.params import CornerParams
 from ..model.plugins import fit_parameters
 from ..model.statics import quasi_static
+from .compiled import compiled
 from .data import Dataset
 from .generate import EDGE, pulse
 
@@ -355,6 +356,10 @@ class Evaluator:
 
     # -- evaluation ------------------------------------------------------------------------
     def evaluate(self, items: Sequence[Item]) -> list[dict]:
+        return evaluate_many([(self, items)])[0]
+
+    def _evaluate_qs(self, items: Sequence[Item]) -> list[dict]:
+        """The quasi-static part of :meth:`evaluate` (the runs are left to the caller)."""
         out: list[dict] = [{"qs": None, "runs": {}} for _ in items]
         qs_items = [i for i, it in enumerate(items) if it.qs and self.data.sweeps]
         if qs_items:
@@ -365,11 +370,6 @@ class Evaluator:
             res = self._qs(vals)
             for j, i in enumerate(qs_items):
                 out[i]["qs"] = res[j]
-        members = [(i, r) for i, it in enumerate(items) for r in it.runs]
-        if members:
-            traj_res = self._dyn(items, members)
-            for (i, r), rr in zip(members, traj_res):
-                out[i]["runs"][r] = rr
         return out
 
     @staticmethod
@@ -451,26 +451,18 @@ class Evaluator:
                 per_item[b].append(r[b])
         return [np.concatenate(x) for x in per_item]
 
-    def _dyn(self, items: Sequence[Item], members: list[tuple[int, int]]) -> list[np.ndarray]:
-        """Runs with and without the load cell fitted are integrated as separate batches."""
-        out: list[np.ndarray | None] = [None] * len(members)
-        for lc in (False, True):
-            idx = [b for b, (_, r) in enumerate(members) if self.data.impulses[r].load_cell == lc]
-            if idx:
-                for b, res in zip(idx, self._dyn_group(items, [members[b] for b in idx], lc)):
-                    out[b] = res
-        return out  # type: ignore[return-value]
-
-    def _dyn_group(self, items: Sequence[Item], members: list[tuple[int, int]], load_cell: bool) -> list[np.ndarray]:
+    def _dyn_group(self, members: list[tuple["Evaluator", Item, int]], load_cell: bool) -> list[np.ndarray]:
+        """One batched integration of impulse runs ``(evaluator, item, run)``: this evaluator's
+        and any other's with the same corner and library (:func:`evaluate_many`)."""
         B = len(members)
         pc = self.p_lc if load_cell else self.p_see
         vals, nuis, th0 = [], np.empty((B, len(NUIS))), np.empty(B)
-        for b, (i, r) in enumerate(members):
-            v = items[i].problem.candidate_values(items[i].x)
+        for b, (ev, it, r) in enumerate(members):
+            v = it.problem.candidate_values(it.x)
             v = {n: {k: (x[r] if np.ndim(x) else x) for k, x in d.items()} for n, d in v.items()}
             vals.append(v)
-            nuis[b] = items[i].problem.nuisance(items[i].x)[r]
-            th0[b] = self.data.impulses[r].theta0
+            nuis[b] = it.problem.nuisance(it.x)[r]
+            th0[b] = ev.data.impulses[r].theta0
         th0 = th0 + nuis[:, 3]
         onset = nuis[:, 2]
         elems = self._elements(pc, vals, (B,), onset)
@@ -479,18 +471,19 @@ class Evaluator:
         for e in sensors:                         # measured -> true rest angle
             th0, _ = e.true_angle(th0, z)
         model = CornerModel(pc, extra=forces)
-        d0 = np.array([self.runs[r]["d0"] for _, r in members])
-        slope0 = np.array([self.runs[r]["slope"] for _, r in members])
+        d0 = np.array([ev.runs[r]["d0"] for ev, _, r in members])
+        slope0 = np.array([ev.runs[r]["slope"] for ev, _, r in members])
         d = self._solve_d(model, th0, d0, slope0=slope0)
         mag = nuis[:, 0] / nuis[:, 1]
         inputs = Inputs(lambda t: (d, np.zeros_like(d)), pulse(mag, nuis[:, 1], onset))
-        t_out, theta = rk4(model, inputs, th0, self.t_end, 0.01, SUBSTEPS,
+        t_end = max(ev.t_end for ev, _, _ in members)
+        t_out, theta = rk4(compiled(model), inputs, th0, t_end, 0.01, SUBSTEPS,
                            rest_until=float(np.min(onset)) - EDGE if B else 0.0)
         for e in sensors:                         # true -> logged angle
             theta = e.measured_angle(theta)
         out = []
-        for b, (_, r) in enumerate(members):
-            run = self.data.impulses[r]
+        for b, (ev, _, r) in enumerate(members):
+            run = ev.data.impulses[r]
             sim = np.interp(run.t, t_out, theta[:, b])
             out.append((sim - run.theta) / run.sigma)
         return out
@@ -508,3 +501,45 @@ class Evaluator:
             out.append(s.force + res[i:i + s.n] * s.sigma)
             i += s.n
         return out
+
+
+def _same_model(a: Evaluator, b: Evaluator) -> bool:
+    return a is b or (a.p_see == b.p_see and a.library == b.library)
+
+
+def evaluate_many(requests: Sequence[tuple[Evaluator, Sequence[Item]]]) -> list[list[dict]]:
+    """:meth:`Evaluator.evaluate` of several evaluators (e.g. the training and the held-out
+    data) at once: each one's quasi-static channel on its own, the impulse runs of all those
+    with the same corner and library in one batched integration per load-cell setting (the
+    integration is member-wise: a member follows the same steps in any batch; the output grid
+    runs to the latest end). Fewer, larger integrations: the cost of one is mostly the per-step
+    overhead, little the batch size."""
+    outs = [ev._evaluate_qs(items) for ev, items in requests]
+    groups: list[list[int]] = []
+    for q, (ev, _) in enumerate(requests):
+        for g in groups:
+            if _same_model(requests[g[0]][0], ev):
+                g.append(q)
+                break
+        else:
+            groups.append([q])
+    for g in groups:
+        members = [(q, i, r) for q in g for i, it in enumerate(requests[q][1]) for r in it.runs]
+        lib = requests[g[0]][0].library
+        for lc in (False, True):
+            for mem in (False, True):
+                sel = [(q, i, r) for q, i, r in members if requests[q][0].data.impulses[r].load_cell == lc
+                       and _has_memory(requests[q][1][i].problem, lib) == mem]
+                if not sel:
+                    continue
+                res = requests[g[0]][0]._dyn_group([(requests[q][0], requests[q][1][i], r) for q, i, r in sel], lc)
+                for (q, i, r), rr in zip(sel, res):
+                    outs[q][i]["runs"][r] = rr
+    return outs
+
+
+def _has_memory(problem: Problem, library: Mapping[str, Spec]) -> bool:
+    """Whether a problem holds a stateful candidate. Such members are integrated as a batch of
+    their own: a batch with one is integrated from t = 0, the others' batch from just before
+    the impulse where it rests (:func:`rk4`), and only with the elements its members use."""
+    return any(getattr(library[s.name].cls, "stateful", False) for s in problem.specs)
