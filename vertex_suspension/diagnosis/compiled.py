@@ -105,9 +105,14 @@ class CompiledCorner(CornerModel):
         self._last: tuple[Snapshot, Array] | None = None
 
     def _run(self, theta, theta_dot, d, d_dot, tau) -> tuple[Array, tuple]:
-        args = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in (theta, theta_dot, d, d_dot, tau)))
-        shape = args[0].shape
-        flat = [np.ascontiguousarray(a).ravel() for a in args]
+        args = (theta, theta_dot, d, d_dot, tau)
+        if all(type(a) is np.ndarray and a.ndim == 1 and a.dtype == np.float64 and a.flags.c_contiguous
+               and a.shape == theta.shape for a in args):
+            shape, flat = theta.shape, args              # the integrators' case: no copies
+        else:
+            args = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in args))
+            shape = args[0].shape
+            flat = [np.ascontiguousarray(a).ravel() for a in args]
         out = np.empty((_ROWS, flat[0].size))
         with np.errstate(all="ignore"):
             _nominal_kernel(*flat, self.pv, out)

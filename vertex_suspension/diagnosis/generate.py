@@ -31,8 +31,10 @@ def pulse(magnitude, duration, t0, edge: float = EDGE):
     magnitude, duration, t0 = (np.asarray(a, float) for a in (magnitude, duration, t0))
 
     def f(t: float):
-        a = np.clip((t - t0) / edge + 0.5, 0.0, 1.0)
-        b = np.clip((t - t0 - duration) / edge + 0.5, 0.0, 1.0)
+        # np.minimum / np.maximum: np.clip's result at a fraction of its call overhead (this
+        # runs at every stage of every integration step)
+        a = np.minimum(np.maximum((t - t0) / edge + 0.5, 0.0), 1.0)
+        b = np.minimum(np.maximum((t - t0 - duration) / edge + 0.5, 0.0), 1.0)
         return magnitude * (a - b)
     return f
 
