@@ -11,7 +11,10 @@
 * ``blindtest_trial_s_median``: one blind-test trial (generation + diagnosis, default protocol,
   SYNTHETIC), the median over fixed trials; target <= 60 s. ``blindtest_answers_before_speedups.json``
   holds the answers of trials 2 and 4 (``BENCH_BLINDTEST_TRIALS=2,4``) as the version before the
-  speed-ups (commit a2e07a8) gave them: ``BENCH_BLINDTEST_REF`` compares a run with it.
+  speed-ups (commit a2e07a8) gave them: ``BENCH_BLINDTEST_REF`` compares a run with it (trials
+  matched by effects and seed; a trial the reference does not hold is reported as such). Each
+  trial's process CPU time is printed beside its wall time: on a shared machine it moves far
+  less with the other jobs than the wall time does.
 """
 from __future__ import annotations
 
@@ -78,10 +81,10 @@ def trial_answers(trials=FIXED_TRIALS, small: bool = False) -> list[dict]:
     p = load_config().corner("fr")
     out = []
     for spec, seed in trials:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         proto = {"train": G.SMALL_TRAIN, "hold": G.SMALL_HOLDOUT} if small else {}
         r = B.trial(list(spec), seed, B.default_settings(params=p, keep=True, **proto))
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         d = r["_diagnosis"]
         par, sd = {}, {}
         if d.final is not None:
@@ -91,7 +94,7 @@ def trial_answers(trials=FIXED_TRIALS, small: bool = False) -> list[dict]:
                     par[nm] = float(x[i])
                     if d.final.cov is not None and np.isfinite(d.final.cov[i, i]):
                         sd[nm] = float(np.sqrt(abs(d.final.cov[i, i])))
-        out.append({"effects": list(spec), "seed": seed, "wall_s": wall, "generate_s": r["generate_s"],
+        out.append({"effects": list(spec), "seed": seed, "wall_s": wall, "cpu_s": cpu, "generate_s": r["generate_s"],
                     "selected": r["selected"], "verdict": r["verdict"],
                     "holdout_reduction": r["holdout_reduction"], "parameters": par, "sigma": sd,
                     "scores": {n: float(f.score) for n, f in d.singles.items() if f.holdout is not None},
@@ -104,7 +107,17 @@ def compare_answers(ref: list[dict], new: list[dict], rel: float = 0.05) -> list
     parameter moved by more than ``rel`` of its reference value or more than one reference
     sigma (whichever is larger), a held-out reduction changed by more than 0.03."""
     diffs = []
-    for a, b in zip(ref, new):
+    # trials are matched by their effects and seed (not by position: a reference may hold only
+    # some of the fixed trials, as the committed one holds trials 2 and 4)
+    by_key = {(tuple(r["effects"]), r["seed"]): r for r in ref}
+    pairs = []
+    for b in new:
+        a = by_key.get((tuple(b["effects"]), b["seed"]))
+        if a is None:
+            diffs.append(f"{'+'.join(b['effects']) or 'none'} (seed {b['seed']}): not in the reference")
+        else:
+            pairs.append((a, b))
+    for a, b in pairs:
         tag = f"{'+'.join(a['effects']) or 'none'} (seed {a['seed']})"
         if sorted(a["selected"]) != sorted(b["selected"]) or a["verdict"] != b["verdict"]:
             diffs.append(f"{tag}: {a['selected']} / {a['verdict']} -> {b['selected']} / {b['verdict']}")
@@ -138,6 +151,11 @@ def blindtest_trial_s_median() -> float:
         diffs = compare_answers(ref, res)
         print(f"answers against {os.environ['BENCH_BLINDTEST_REF']}: "
               + ("the same within tolerance" if not diffs else "; ".join(diffs)), flush=True)
+    walls = ", ".join(f"{r['wall_s']:.0f}" for r in res)
+    cpus = ", ".join(f"{r['cpu_s']:.0f}" for r in res)
+    cpu_med = statistics.median(r["cpu_s"] for r in res)
+    print(f"per trial: wall {walls} s, process CPU {cpus} s (median {cpu_med:.0f} s; "
+          "the CPU time is less sensitive than the wall time to other jobs on the machine)", flush=True)
     return statistics.median(r["wall_s"] for r in res)
 
 
