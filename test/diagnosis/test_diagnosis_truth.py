@@ -45,7 +45,7 @@ def test_sensor_errors_change_only_what_is_logged(fr):
 
 
 def test_sensor_effects_have_candidates_of_their_own_and_draws_above_zero():
-    assert set(SE.SENSOR_EFFECTS) == set(C.SENSOR_CANDIDATES)
+    assert set(SE.SENSOR_EFFECTS) - SE.NOT_IDENTIFIABLE == set(C.SENSOR_CANDIDATES)
     rng = np.random.default_rng(1)
     for name in SE.SENSOR_EFFECTS:
         v = SE.draw(name, rng, 0.0)

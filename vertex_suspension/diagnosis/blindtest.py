@@ -34,9 +34,10 @@ NONE = "none"
 
 
 def all_effects() -> list[str]:
-    """Every effect the blind test can inject: the rover's (:mod:`injected`) and the sensor
-    path's (:mod:`sensor_effects`)."""
-    return list(injected.INJECTABLE) + list(SE.SENSOR_EFFECTS)
+    """Every effect the blind test draws: the rover's (:mod:`injected`) and the sensor path's
+    (:mod:`sensor_effects`), less those the data cannot identify (``SE.NOT_IDENTIFIABLE``: a
+    persistent offset of the drive's length is profiled away with its power-cycle offset)."""
+    return list(injected.INJECTABLE) + [n for n in SE.SENSOR_EFFECTS if n not in SE.NOT_IDENTIFIABLE]
 
 
 def schedule(trials: int, rng: np.random.Generator, effects: Sequence[str], combos: int = 1) -> list[list[str]]:
@@ -156,6 +157,8 @@ def signature(ev, name: str, params: Mapping[str, float]) -> np.ndarray:
                 sig = np.full(n, abs(v))
             elif name == "encoder_scale":
                 sig = np.abs(v * k.theta)
+            elif name.startswith("actuator_"):
+                sig = np.zeros(n)                          # the drive channel has no regions
             elif ch == "impulse":
                 sig = np.zeros(n)                          # the load cell is not read there
             elif name == "load_cell_offset":

@@ -378,6 +378,10 @@ class SensorCandidate(Candidate):
     def measured_force(self, force: Array, t: Array) -> Array:
         return force
 
+    def measured_length(self, d: Array) -> Array:
+        """True -> drive-reported actuator length [m] (the drive channel)."""
+        return d
+
 
 class EncoderOffset(SensorCandidate):
     """Swingarm encoder zero error: the logged angle is the true one plus ``offset``."""
@@ -472,6 +476,41 @@ class TimeSkew(SensorCandidate):
         return theta - np.asarray(self.delay, float) * theta_dot, theta_dot
 
 
+class ActuatorScale(SensorCandidate):
+    """Drive length gain error: the drive reports ``(1 + scale)`` times the true actuator length
+    (its counts-to-length factor off, e.g. a lead-screw pitch error). Acts only in the drive
+    channel; the drive's power-cycle offset and lag are profiled out there, so only the
+    length's variation over a sweep carries it."""
+
+    name = "cand_actuator_scale"
+    effect = "actuator_scale"
+    description = "drive-reported actuator length scale (gain) error"
+    parameters = {"scale": (0.0, -0.1, 0.1)}
+    units = {"scale": "-"}
+    plausible = {"scale": (-0.05, 0.05)}
+
+    def measured_length(self, d):
+        return d * (1.0 + np.asarray(self.scale, float))
+
+
+class ActuatorOffset(SensorCandidate):
+    """Drive length zero error: ``offset`` [m] added to the reported length. **Not in the
+    library**: the drive's offset is new at each power cycle, so the drive channel profiles an
+    offset out of every sweep, and a persistent one goes with it: its column of the Jacobian is
+    zero (``test_actuator_offset_is_not_identifiable``). Kept to say so, and for a rover whose
+    offset is known to persist (``--effects`` does not offer it)."""
+
+    name = "cand_actuator_offset"
+    effect = "actuator_offset"
+    description = "drive-reported actuator length offset (zero error)"
+    parameters = {"offset": (0.0, -0.02, 0.02)}
+    units = {"offset": "m"}
+    plausible = {"offset": (-0.015, 0.015)}
+
+    def measured_length(self, d):
+        return d + np.asarray(self.offset, float)
+
+
 #: the sensor and timing candidates
 SENSOR_CANDIDATES: dict[str, type[ForceElement]] = {
     "encoder_offset": EncoderOffset,
@@ -480,6 +519,7 @@ SENSOR_CANDIDATES: dict[str, type[ForceElement]] = {
     "load_cell_scale": LoadCellScale,
     "load_cell_drift": LoadCellDrift,
     "time_skew": TimeSkew,
+    "actuator_scale": ActuatorScale,
 }
 CANDIDATES.update(SENSOR_CANDIDATES)
 

@@ -39,10 +39,23 @@ class SweepData:
     corner: str = "fr"
     synthetic: bool = False
     meta: dict[str, Any] = field(default_factory=dict)
+    #: the drive-reported actuator length, block-averaged like the force [m] (NaN where a block
+    #: holds too few drive samples); None: no drive stream read
+    drive: np.ndarray | None = None
+    drive_rate: np.ndarray | None = None   #: its slope in each block [m/s]
+    drive_sigma: float | None = None       #: noise of one block mean of the drive length [m]
 
     @property
     def n(self) -> int:
         return int(self.t.size)
+
+    def part(self, mask: np.ndarray, name: str, meta: dict | None = None) -> "SweepData":
+        """The blocks selected by ``mask`` (the drive stream with them)."""
+        def sel(a):
+            return None if a is None else a[mask]
+        return SweepData(name, self.t[mask], self.theta[mask], self.theta_dot[mask], self.force[mask], self.sigma,
+                         self.corner, self.synthetic, dict(self.meta if meta is None else meta),
+                         sel(self.drive), sel(self.drive_rate), self.drive_sigma)
 
 
 @dataclass
@@ -93,8 +106,9 @@ def clean_encoder(t: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def sweep_from_streams(name: str, t_enc, theta, t_lc, force, corner: str = "fr", synthetic: bool = False,
-                       block: float = 0.2, meta: dict | None = None) -> SweepData:
-    """Block-averaged load-cell force against the (cleaned) swingarm angle."""
+                       block: float = 0.2, meta: dict | None = None, t_act=None, d_act=None) -> SweepData:
+    """Block-averaged load-cell force against the (cleaned) swingarm angle; with the drive's
+    stream (``t_act``, ``d_act``) also the drive-reported actuator length in the same blocks."""
     te, th = clean_encoder(t_enc, theta)
     t_lc = np.asarray(t_lc, float)
     force = np.asarray(force, float)
@@ -120,8 +134,38 @@ def sweep_from_streams(name: str, t_enc, theta, t_lc, force, corner: str = "fr",
         res = ff - A @ np.linalg.lstsq(A, ff, rcond=None)[0]
         sd.append(np.sqrt(np.sum(res**2) / max(len(ff) - 2, 1)) / np.sqrt(len(ff)))
     sigma = float(np.median(sd))
-    return SweepData(name, np.array(tb), np.array(thb), np.array(wb), np.array(fb), sigma, corner,
-                     synthetic, dict(meta or {}, block_s=block))
+    out = SweepData(name, np.array(tb), np.array(thb), np.array(wb), np.array(fb), sigma, corner,
+                    synthetic, dict(meta or {}, block_s=block))
+    if t_act is not None and d_act is not None and np.size(t_act) >= 2:
+        out.drive, out.drive_rate, out.drive_sigma = _drive_blocks(np.asarray(t_act, float), np.asarray(d_act, float),
+                                                                   t_lc, idx, np.nonzero(keep)[0])
+    return out
+
+
+def _drive_blocks(t_act: np.ndarray, d_act: np.ndarray, t_lc: np.ndarray, idx: np.ndarray, blocks: np.ndarray):
+    """Block means and slopes of the drive-reported length over the force blocks (its own
+    samples inside each block's time span; NaN where fewer than 5) and the noise of a block
+    mean (the median within-block scatter about the line, over sqrt(n))."""
+    ok = np.isfinite(t_act) & np.isfinite(d_act)
+    order = np.argsort(t_act[ok], kind="stable")
+    ta, da = t_act[ok][order], d_act[ok][order]
+    mean, rate, sd = [], [], []
+    for b in blocks:
+        tt = t_lc[idx == b]
+        sel = (ta >= tt[0]) & (ta <= tt[-1])
+        if sel.sum() < 5:
+            mean.append(np.nan)
+            rate.append(np.nan)
+            continue
+        x, y = ta[sel], da[sel]
+        xc = x - x.mean()
+        k = float(np.dot(xc, y - y.mean()) / max(np.dot(xc, xc), 1e-12))
+        mean.append(float(y.mean() + k * (tt.mean() - x.mean())))   # at the force block's centre
+        rate.append(k)
+        res = y - y.mean() - k * xc
+        sd.append(np.sqrt(np.sum(res**2) / max(len(y) - 2, 1)) / np.sqrt(len(y)))
+    sigma = float(np.median(sd)) if sd else None
+    return np.array(mean), np.array(rate), sigma
 
 
 def impulses_from_stream(name: str, t_enc, theta, corner: str = "fr", synthetic: bool = False,
@@ -175,7 +219,8 @@ def from_recording(rec, name: str | None = None, post: float = 2.5) -> Dataset:
     meta = {"source": "synthetic recording", "description": rec.meta.get("description", "")}
     if rec.load_cell_t is not None and len(rec.load_cell_t):
         return Dataset([sweep_from_streams(name, rec.encoder_t, rec.encoder_theta, rec.load_cell_t,
-                                           rec.load_cell_force, rec.corner, syn, meta=meta)], [])
+                                           rec.load_cell_force, rec.corner, syn, meta=meta,
+                                           t_act=rec.actuator_t, d_act=rec.actuator_d)], [])
     return Dataset([], impulses_from_stream(name, rec.encoder_t, rec.encoder_theta, rec.corner, syn,
                                             post=post, meta=meta))
 
@@ -233,7 +278,7 @@ def from_bag(path: str | Path, corner: str = "fr", post: float = 2.5, synthetic:
     meta = {"source": str(Path(path).name)}
     if s["lc_t"].size and is_sweep(s["enc_t"], s["enc_theta"]):
         return Dataset([sweep_from_streams(name, s["enc_t"], s["enc_theta"], s["lc_t"], s["lc_f"], corner,
-                                           synthetic, meta=meta)], [])
+                                           synthetic, meta=meta, t_act=s["act_t"], d_act=s["act_d"])], [])
     return Dataset([], impulses_from_stream(name, s["enc_t"], s["enc_theta"], corner, synthetic, post=post,
                                             meta=meta, load_cell=bool(s["lc_t"].size)))
 
@@ -271,8 +316,7 @@ def hold_out_sweep_tail(train: Dataset, holdout: Dataset, share: float = 1.0 / 3
     for s in train.sweeps:
         cut = s.t[0] + (1.0 - share) * (s.t[-1] - s.t[0])
         for part, m, tag in ((tr, s.t < cut, "/train"), (ho, s.t >= cut, "/held-out")):
-            part.sweeps.append(SweepData(s.name + tag, s.t[m], s.theta[m], s.theta_dot[m], s.force[m], s.sigma,
-                                         s.corner, s.synthetic, dict(s.meta, split_from=s.name)))
+            part.sweeps.append(s.part(m, s.name + tag, dict(s.meta, split_from=s.name)))
     note = (f"the held-out data held no sweep: the last {100 * share:.0f} % of each training sweep (in time) "
             "was held out, so that quasi-static effects are scored on held-out data")
     return tr, ho, note

@@ -18,7 +18,7 @@ from .model import Evaluator, Item, Problem, evaluate_many
 
 
 def assemble(ev: Evaluator, parts: dict, base: list[np.ndarray] | None = None) -> list[np.ndarray]:
-    """Residual blocks [sweeps..., runs...] of one item; missing blocks from ``base``."""
+    """Residual blocks [sweeps..., runs..., drive channels...] of one item; missing blocks from ``base``."""
     blocks: list[np.ndarray] = []
     i = 0
     qs = parts.get("qs")
@@ -34,6 +34,15 @@ def assemble(ev: Evaluator, parts: dict, base: list[np.ndarray] | None = None) -
             blocks.append(parts["runs"][r])
         else:
             blocks.append(base[ns + r] if base is not None else np.zeros(run.n))
+    drive = parts.get("drive")                   # the drive channel's blocks, after the runs
+    i = 0
+    for j in ev.drive_sweeps:
+        n = ev.data.sweeps[j].n
+        if drive is not None:
+            blocks.append(drive[i:i + n])
+        else:
+            blocks.append(base[len(blocks)] if base is not None else np.zeros(n))
+        i += n
     return blocks
 
 

@@ -26,7 +26,7 @@ import yaml
 from ..model import units as u
 from ..model.yamledit import update_values
 from ..model.params import default_config_path, load_config
-from .data import Dataset, ImpulseRun, SweepData
+from .data import Dataset, ImpulseRun
 from .engine import Diagnosis
 
 NOT_IN_CONFIG = {"stiction": "per-run static holding torque (stiction) has no configuration key",
@@ -41,8 +41,7 @@ def split(ds: Dataset) -> tuple[Dataset, Dataset]:
     for s in ds.sweeps:
         mid = s.t[0] + 0.5 * (s.t[-1] - s.t[0])
         for part, m in ((tr, s.t < mid), (ho, s.t >= mid)):
-            part.sweeps.append(SweepData(s.name + ("/1" if part is tr else "/2"), s.t[m], s.theta[m],
-                                         s.theta_dot[m], s.force[m], s.sigma, s.corner, s.synthetic, dict(s.meta)))
+            part.sweeps.append(s.part(m, s.name + ("/1" if part is tr else "/2")))
     for i, r in enumerate(ds.impulses):
         (tr if i % 2 == 0 else ho).impulses.append(r)
     if ds.impulses and not ho.impulses:

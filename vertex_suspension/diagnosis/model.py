@@ -36,6 +36,10 @@ SUBSTEPS = 2          #: RK4 substeps per 10 ms output sample (5 ms step)
 #: RK4 step (about 0.01 deg against a fine-step integration)
 FORCE_FLOOR = 1.5 * 4.4482216152605      # N
 ANGLE_FLOOR = float(np.radians(0.01))    # rad
+#: ... and of the drive channel's actuator length from the block-mean angle and the lever balance
+#: (effect-free SYNTHETIC 60 s sweep: 0.010 mm RMS after the power-cycle offset and the lag are
+#: profiled out, 0.04 mm at worst; the encoder's count is 0.1 mm of actuator length)
+DRIVE_FLOOR = 0.02e-3                    # m
 
 
 def stateful(elements) -> list:
@@ -257,6 +261,61 @@ def _lever_balance(model: CornerModel, th: np.ndarray, om: np.ndarray, acc: np.n
     return q
 
 
+# -- the drive channel ----------------------------------------------------------------------------
+def drive_nuisance(s) -> dict | None:
+    """What the drive channel of sweep ``s`` needs: the blocks with a drive reading, an
+    orthonormal basis of the nuisances profiled out there (the drive's offset, new at each
+    power cycle, and its lag: a constant and the reported length's block slope) and the noise
+    of a block (the measured scatter and ``DRIVE_FLOOR`` in quadrature). None: no drive stream
+    (or too few blocks with one)."""
+    if getattr(s, "drive", None) is None:
+        return None
+    ok = np.isfinite(s.drive) & np.isfinite(s.drive_rate)
+    if ok.sum() < 10:
+        return None
+    A = np.column_stack([np.ones(int(ok.sum())), s.drive_rate[ok]])
+    Q, _ = np.linalg.qr(A)
+    sig = float(np.hypot(s.drive_sigma or 0.0, DRIVE_FLOOR))
+    return {"ok": ok, "Q": Q, "A": A, "sigma": sig, "lag_term": np.zeros(int(ok.sum()))}
+
+
+def drive_lag_term(s, nz: dict, d_model: np.ndarray) -> np.ndarray:
+    """The lag's second-order term of the residual. The reported length is lagged,
+    ``d(t - lag) = d - lag d_dot + lag^2 / 2 d_ddot``, and the profiled rate is the reported
+    one, itself lagged (``d_dot - lag d_ddot``), so the residual model - reported is
+    ``lag (reported rate) + lag^2 / 2 d_ddot``: the rate term is profiled, this one is
+    returned. In a sinusoidal sweep ``d_ddot`` is proportional to ``d``'s distance from the
+    middle, so the term would read as a scale error (2e-4 at a 16 s sweep with the drive's
+    50 ms lag). The lag is taken from the nominal model's residual (``d_model``), the
+    acceleration from the reported length (its block slopes differentiated, smoothed over 5
+    blocks)."""
+    ok = nz["ok"]
+    r = d_model[ok] - s.drive[ok]
+    coef = np.linalg.lstsq(nz["A"], r, rcond=None)[0]
+    lag = float(np.clip(coef[1], -0.5, 0.5))        # the residual's rate term
+    t = s.t[ok]
+    acc = np.gradient(s.drive_rate[ok], t) if t.size > 2 else np.zeros(t.size)
+    acc = np.convolve(acc, np.ones(5) / 5.0, mode="same")
+    return 0.5 * lag**2 * acc
+
+
+def drive_residual(s, nz: dict, d_model: np.ndarray, sensors: Sequence) -> np.ndarray:
+    """Drive channel: the actuator length the model gives at each block (the lever balance at
+    the block's true angle), through the drive's sensor maps, against the drive-reported block
+    mean, with the offset and lag profiled out (projected out of the residual, which is the
+    residual at their best values); in noise units, 0 where a block has no drive reading.
+    ``d_model``: (members, blocks)."""
+    d = np.asarray(d_model, float)
+    for e in sensors:
+        d = e.measured_length(d)
+    ok, Q = nz["ok"], nz["Q"]
+    r = (d[:, ok] - nz["lag_term"] - s.drive[ok]) / nz["sigma"]
+    r = r - (r @ Q) @ Q.T
+    out = np.zeros(d.shape)
+    out[:, ok] = r
+    return out
+
+
 class Evaluator:
     """Residuals of the nominal model + candidates on one dataset (training or held-out)."""
 
@@ -278,12 +337,20 @@ class Evaluator:
         for s in data.sweeps:
             qs = quasi_static(self.m_lc, s.theta)      # at rest; the velocity enters below
             self.sweeps.append({"phi": qs.phi, "regime": qs.regime, "force0": qs.member_force})
+            self.sweeps[-1]["drive"] = drive_nuisance(s)
         if data.sweeps:                                 # nominal lever angle at the measured velocity
             for s, pre in zip(data.sweeps, self.sweeps):
                 pre["acc"] = np.gradient(s.theta_dot, s.t) if s.n > 2 else np.zeros(s.n)
                 pre["phi"] = self._newton_phi(self.m_lc, s.theta[None], s.theta_dot[None], pre["phi"][None],
                                               acc=pre["acc"][None])[0]
                 pre["slope"] = self._phi_slope(self.m_lc, s.theta, s.theta_dot, pre["phi"], pre["acc"])
+                if pre["drive"] is not None:   # how the balanced lever turns with the angle (drive channel)
+                    e = 1e-4
+                    ph1 = self._newton_phi(self.m_lc, s.theta[None] + e, s.theta_dot[None], pre["phi"][None],
+                                           acc=pre["acc"][None])[0]
+                    pre["drive"]["dphi_dth"] = (ph1 - pre["phi"]) / e
+                    d_nom = self.m_lc.geometry.actuator_length(s.theta, pre["phi"])[0]
+                    pre["drive"]["lag_term"] = drive_lag_term(s, pre["drive"], d_nom)
         self.runs = []
         for r in data.impulses:
             m = self.dyn_model(r)
@@ -314,7 +381,13 @@ class Evaluator:
         return Problem([self.library[n] for n in names], self.R, self.onsets())
 
     def blocks(self) -> list[tuple[str, int]]:
-        return [("sweep", s.n) for s in self.data.sweeps] + [("run", r.n) for r in self.data.impulses]
+        return ([("sweep", s.n) for s in self.data.sweeps] + [("run", r.n) for r in self.data.impulses]
+                + [("drive", s.n) for s, pre in zip(self.data.sweeps, self.sweeps) if pre["drive"] is not None])
+
+    @property
+    def drive_sweeps(self) -> list[int]:
+        """The sweeps that have a drive channel block (after every run's block, in order)."""
+        return [i for i, pre in enumerate(self.sweeps) if pre["drive"] is not None]
 
     # -- elements --------------------------------------------------------------------------
     def _elements(self, p: CornerParams, values: list[dict[str, dict[str, Any]]], shape: tuple,
@@ -367,9 +440,11 @@ class Evaluator:
             # event parameters do not act on the sweep
             vals = [{n: {k: (v if np.ndim(v) == 0 else self.library[n].events[k][0]) for k, v in d.items()}
                      for n, d in vv.items()} for vv in vals]
-            res = self._qs(vals)
+            res, drive = self._qs(vals)
             for j, i in enumerate(qs_items):
                 out[i]["qs"] = res[j]
+                if self.drive_sweeps:
+                    out[i]["drive"] = drive[j]
         return out
 
     @staticmethod
@@ -422,10 +497,14 @@ class Evaluator:
         model = CornerModel(self.p_lc, extra=forces)
         g = model.geometry
         per_item = [[] for _ in range(P)]
+        per_drive = [[] for _ in range(P)]
         for s, pre in zip(self.data.sweeps, self.sweeps):
             th = np.broadcast_to(s.theta, (P, s.n))
             om = np.broadcast_to(s.theta_dot, (P, s.n))
             t_rel = np.broadcast_to(s.t - s.t[0], (P, s.n))
+            th_drive = th                         # the drive is read at the encoder's time (no skew)
+            for e in sensors:
+                th_drive, _ = e.true_angle(th_drive, om)
             for e in sensors:                     # the angle at which the force sample was taken
                 th, om = e.force_sample_angle(th, om)
             for e in sensors:                     # measured -> true angle
@@ -449,7 +528,14 @@ class Evaluator:
             r = (force - s.force) / s.sigma
             for b in range(P):
                 per_item[b].append(r[b])
-        return [np.concatenate(x) for x in per_item]
+            if pre["drive"] is not None:
+                # the lever balanced at the force sample's angle, carried to the drive's
+                ph_d = phi + pre["drive"]["dphi_dth"] * (th_drive - th)
+                rd = drive_residual(s, pre["drive"], g.actuator_length(th_drive, ph_d)[0], sensors)
+                for b in range(P):
+                    per_drive[b].append(rd[b])
+        return ([np.concatenate(x) for x in per_item],
+                [np.concatenate(x) if x else np.zeros(0) for x in per_drive])
 
     def _dyn_group(self, members: list[tuple["Evaluator", Item, int]], load_cell: bool) -> list[np.ndarray]:
         """One batched integration of impulse runs ``(evaluator, item, run)``: this evaluator's

@@ -30,7 +30,7 @@ from scipy import stats
 
 from .fit import independent_share
 
-CHANNELS = ("sweep", "impulse")
+CHANNELS = ("sweep", "impulse", "drive")
 ALPHA = 0.01
 MIN_GAP = 0.3               #: noise units: smaller gaps are not called significant
 EXPLAINED_GAP = 0.5         #: noise units: a remaining gap this small counts as explained
@@ -39,7 +39,7 @@ NO_GAP, EXPLAINED, UNEXPLAINED = "no_gap", "explained", "unexplained"
 
 
 def channel_of(kind: str) -> str:
-    return "sweep" if kind == "sweep" else "impulse"
+    return kind if kind in ("sweep", "drive") else "impulse"
 
 
 def split_channels(ev, blocks: Sequence[np.ndarray]) -> dict[str, list[np.ndarray]]:

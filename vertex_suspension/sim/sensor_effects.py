@@ -18,10 +18,18 @@ load_cell_drift      an offset growing linearly with the recording's time   offs
 time_skew            the load-cell samples stamped ``delay`` late: the      the force taken at the angle the
                      logged value at t is the member force at t - delay      encoder had ``delay`` earlier,
                      (interpolated from the 100 Hz truth)                   theta - delay theta_dot (first order)
+actuator_scale       the drive reports (1 + s) x its (lagged) length, then   gain on the modelled drive length in
+                     the power-cycle offset and the resolution              the drive channel
+actuator_offset      a persistent zero error added to the drive's length    none: not identifiable (below)
+                     (on top of the offset new at each power cycle)
 ===================  ===================================================  =====================================
 
-The drive-reported actuator length is not read by the diagnosis (docs/diagnosis.md, section
-8), so actuator length offset and scale errors are not among these effects. Everything is SI.
+The drive's length is read in the sweeps only (the drive channel, docs/diagnosis.md section
+4), with the offset that is new at each power cycle and the drive's lag profiled out per
+sweep. A persistent offset of the drive (``actuator_offset``) is therefore not identifiable:
+it adds to the power-cycle offset of every recording and is profiled away with it; it can be
+injected (to show that), but it is not a candidate and not drawn by the blind test
+(``NOT_IDENTIFIABLE``). Everything is SI.
 """
 from __future__ import annotations
 
@@ -42,11 +50,17 @@ SENSOR_EFFECTS: dict[str, dict[str, float]] = {
     "load_cell_scale": {"scale": 0.04},
     "load_cell_drift": {"rate": 0.15 * u.LBF},
     "time_skew": {"delay": 0.25},
+    "actuator_scale": {"scale": 0.01},
+    "actuator_offset": {"offset": 0.005},
 }
+#: injectable, but not identifiable from the data the diagnosis reads (see above): neither a
+#: candidate nor drawn by the blind test
+NOT_IDENTIFIABLE = frozenset({"actuator_offset"})
 #: the SensorModel field each effect's parameter sets
 _FIELD = {"encoder_offset": "encoder_offset", "encoder_scale": "encoder_scale",
           "load_cell_offset": "load_cell_offset", "load_cell_scale": "load_cell_scale",
-          "load_cell_drift": "load_cell_drift", "time_skew": "load_cell_delay"}
+          "load_cell_drift": "load_cell_drift", "time_skew": "load_cell_delay",
+          "actuator_scale": "actuator_scale", "actuator_offset": "actuator_offset_error"}
 MAGNITUDE_NULLS: dict[str, dict[str, float]] = {n: {k: 0.0 for k in d} for n, d in SENSOR_EFFECTS.items()}
 
 
@@ -79,7 +93,8 @@ def draw(name: str, rng: np.random.Generator, level: float) -> dict[str, float]:
     sgn = float(rng.choice([-1.0, 1.0]))
     lo_hi = {"encoder_offset": (np.radians(0.3), np.radians(1.2)), "encoder_scale": (0.015, 0.05),
              "load_cell_offset": (4.0 * u.LBF, 15.0 * u.LBF), "load_cell_scale": (0.02, 0.08),
-             "load_cell_drift": (0.08 * u.LBF, 0.3 * u.LBF), "time_skew": (0.15, 0.5)}
+             "load_cell_drift": (0.08 * u.LBF, 0.3 * u.LBF), "time_skew": (0.15, 0.5),
+             "actuator_scale": (0.003, 0.02), "actuator_offset": (0.002, 0.01)}
     if name not in lo_hi:
         raise KeyError(name)
     a, b = lo_hi[name]

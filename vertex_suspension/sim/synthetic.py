@@ -29,7 +29,7 @@ from ..model.statics import equilibrium
 
 #: the SensorModel fields that are sensor / timing errors (zero: none)
 SENSOR_ERROR_FIELDS = ("encoder_offset", "encoder_scale", "load_cell_offset", "load_cell_scale",
-                       "load_cell_drift", "load_cell_delay")
+                       "load_cell_drift", "load_cell_delay", "actuator_offset_error", "actuator_scale")
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,10 @@ class SensorModel:
     load_cell_scale: float = 0.0            #: logged force (1 + scale) x true
     load_cell_drift: float = 0.0            #: N/s, an offset growing from the recording's start
     load_cell_delay: float = 0.0            #: s the load cell is stamped late against the encoder
+    actuator_offset_error: float = 0.0      #: m, a persistent zero error of the drive's length (on top
+    #                                         of the offset new at each power cycle)
+    actuator_scale: float = 0.0             #: the drive reports (1 + scale) x the true length (counts
+    #                                         to length, e.g. a lead-screw pitch error)
     imu_noise: float = np.radians(0.2)      #: rad
 
     @property
@@ -209,7 +213,10 @@ def record(model: CornerModel, sc: Scenario, sensors: SensorModel = SensorModel(
     d_lag = np.interp(t - sensors.actuator_lag, t, traj.d)
     dd_lag = np.interp(t - sensors.actuator_lag, t, traj.d_dot)
     res = sensors.actuator_resolution
-    d_rep = np.round((d_lag + offset) / res) * res
+    # what the drive reports: its own reading of the (lagged) length, with its gain error, the
+    # power-cycle offset and a persistent zero error, to its resolution
+    d_read = (1.0 + sensors.actuator_scale) * d_lag + sensors.actuator_offset_error
+    d_rep = np.round((d_read + offset) / res) * res
     lc_t = lc_f = None
     if model.params.load_cell:
         lc_t = t[akeep]
@@ -222,7 +229,7 @@ def record(model: CornerModel, sc: Scenario, sensors: SensorModel = SensorModel(
         lc_f = f_log[akeep] + rng.normal(0.0, sensors.load_cell_noise, lc_t.size)
     # what the drive's report is off by at each sample: the power-cycle offset plus its
     # resolution error (the lag is compensated separately, so it is not part of it)
-    truth["actuator_offset"] = np.round((d_lag + offset) / res) * res - d_lag
+    truth["actuator_offset"] = d_rep - d_lag
     truth["actuator_offset_power_cycle"] = np.full(t.size, offset)
     meta = {"synthetic": True, "generator": "vertex_suspension.sim.synthetic", "scenario": sc.name,
             "scenario_params": sc.params, "description": sc.description, "seed": seed,
