@@ -143,3 +143,17 @@ def test_blind_test_signature_of_a_drive_error_has_no_region(fr, clean_sweep, na
     """The drive channel has no "where" regions: a drive error is not scored there (None)."""
     ev = Evaluator(fr, clean_sweep, library([]))
     assert not np.any(B.signature(ev, name, {"scale": 0.01}))
+
+
+def test_a_pin_clearance_is_not_taken_for_an_actuator_scale_error(fr):
+    """A gap in the actuator pin (the injected backlash) moves the drive's length by the gap
+    where the member force changes sign: the drive channel profiles that step out as the
+    drive path's lost motion, so the actuator scale candidate does not fit it (without the
+    step it fitted 0.063, beyond the plausible range, and was named in a blind-test trial)."""
+    data = G.generate(fr, ("backlash", {"gap": 0.0054}), SWEEP, seed=12)
+    ev = Evaluator(fr, data, library(["actuator_scale"]))
+    pr = ev.problem(["actuator_scale"])
+    st = FitState(pr, pr.null.copy(), np.ones(1, bool))
+    lockstep_lm(ev, [st], max_iter=10)
+    sd = float(np.sqrt(covariance(st)[0, 0]))
+    assert abs(st.x[0]) < max(2.0 * sd, 1e-3)

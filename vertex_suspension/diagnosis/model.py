@@ -265,16 +265,23 @@ def _lever_balance(model: CornerModel, th: np.ndarray, om: np.ndarray, acc: np.n
 def drive_nuisance(s) -> dict | None:
     """What the drive channel of sweep ``s`` needs: the blocks with a drive reading, an
     orthonormal basis of the nuisances profiled out there (the drive's offset, new at each
-    power cycle, and its lag: a constant and the reported length's block slope) and the noise
-    of a block (the measured scatter and ``DRIVE_FLOOR`` in quadrature). None: no drive stream
-    (or too few blocks with one)."""
+    power cycle, its lag and its lost motion at a reversal of the member force: a constant,
+    the reported length's block slope and a step in the force's sign) and the noise of a
+    block (the measured scatter and ``DRIVE_FLOOR`` in quadrature). None: no drive stream (or
+    too few blocks with one). ``s.sigma`` is the force noise with the model's floor."""
     if getattr(s, "drive", None) is None:
         return None
     ok = np.isfinite(s.drive) & np.isfinite(s.drive_rate)
     if ok.sum() < 10:
         return None
-    A = np.column_stack([np.ones(int(ok.sum())), s.drive_rate[ok]])
-    Q, _ = np.linalg.qr(A)
+    # the nuisances: the power-cycle offset (a constant), the lag (the reported rate) and the
+    # lost motion of the drive path where the member force changes sign (a clearance at the
+    # pin, the drive's own screw backlash: motor counts do not see it), a smooth step in the
+    # measured force's sign (its width three noise units of a block)
+    step = np.tanh(s.force[ok] / (3.0 * s.sigma))
+    A = np.column_stack([np.ones(int(ok.sum())), s.drive_rate[ok], step])
+    U, sv, _ = np.linalg.svd(A, full_matrices=False)
+    Q = U[:, sv > 1e-8 * sv[0]]                    # a sweep whose force keeps its sign: no step
     sig = float(np.hypot(s.drive_sigma or 0.0, DRIVE_FLOOR))
     return {"ok": ok, "Q": Q, "A": A, "sigma": sig, "lag_term": np.zeros(int(ok.sum()))}
 
