@@ -351,12 +351,9 @@ class Evaluator:
                 pre["phi"] = self._newton_phi(self.m_lc, s.theta[None], s.theta_dot[None], pre["phi"][None],
                                               acc=pre["acc"][None])[0]
                 pre["slope"] = self._phi_slope(self.m_lc, s.theta, s.theta_dot, pre["phi"], pre["acc"])
-                if pre["drive"] is not None:   # how the balanced lever turns with the angle (drive channel)
-                    e = 1e-4
-                    ph1 = self._newton_phi(self.m_lc, s.theta[None] + e, s.theta_dot[None], pre["phi"][None],
-                                           acc=pre["acc"][None])[0]
-                    pre["drive"]["dphi_dth"] = (ph1 - pre["phi"]) / e
-                    d_nom = self.m_lc.geometry.actuator_length(s.theta, pre["phi"])[0]
+                if pre["drive"] is not None:   # the nominal drive length: the lag's second-order term
+                    d_nom = self._drive_length(self.m_lc, 0, s.theta[None], s.theta_dot[None], s.force[None],
+                                               pre["phi"][None], s.t[None] - s.t[0])[0]
                     pre["drive"]["lag_term"] = drive_lag_term(s, pre["drive"], d_nom)
         self.runs = []
         for r in data.impulses:
@@ -470,6 +467,25 @@ class Evaluator:
                 phi = phi - _guarded_step(f0, (q(phi + 1e-6) - f0) / 1e-6, slope0, 1e-6, 0.05)
         return phi
 
+    @staticmethod
+    def _drive_length(model: CornerModel, n_extra: int, th, om, force, phi, t, iters: int = 6) -> np.ndarray:
+        """Drive channel: the actuator length at which the member, at the (true) angle ``th``,
+        carries the measured (true) load-cell ``force``: the lever angle is solved from the
+        member's law (Newton), not from the balance of the force laws, so the channel checks
+        the drive against the kinematics and the member, whatever the force laws; candidates
+        that change the member's law (``forces()`` with ``member_force``) act on it."""
+        g = model.geometry
+        ph = np.array(np.broadcast_to(phi, np.shape(th)), float)
+
+        def f(p):
+            _, d_th, _ = g.actuator_length(th, p)
+            return -member_force(model, model.snapshot_at_phi(th, p, om, d_th * om, t=t), n_extra) - force
+        with np.errstate(all="ignore"):
+            for _ in range(iters):
+                f0 = f(ph)
+                ph = ph - _guarded_step(f0, (f(ph + 1e-6) - f0) / 1e-6, None, 1e-3, 0.05)
+        return g.actuator_length(th, ph)[0]
+
     def _phi_slope(self, model: CornerModel, th, om, phi, acc) -> np.ndarray:
         q = _lever_balance(model, th, om, acc)
         return (q(phi + 1e-6) - q(phi)) / 1e-6
@@ -536,9 +552,12 @@ class Evaluator:
             for b in range(P):
                 per_item[b].append(r[b])
             if pre["drive"] is not None:
-                # the lever balanced at the force sample's angle, carried to the drive's
-                ph_d = phi + pre["drive"]["dphi_dth"] * (th_drive - th)
-                rd = drive_residual(s, pre["drive"], g.actuator_length(th_drive, ph_d)[0], sensors)
+                f_true = np.broadcast_to(s.force, (P, s.n))
+                for e in sensors:                 # logged -> true force (first order)
+                    f_true = f_true - (e.measured_force(f_true, t_rel) - f_true)
+                om_d = np.broadcast_to(s.theta_dot, (P, s.n))
+                d_pred = self._drive_length(model, len(forces), th_drive, om_d, f_true, phi, t_rel)
+                rd = drive_residual(s, pre["drive"], d_pred, sensors)
                 for b in range(P):
                     per_drive[b].append(rd[b])
         return ([np.concatenate(x) for x in per_item],
