@@ -382,6 +382,12 @@ class SensorCandidate(Candidate):
         """True -> drive-reported actuator length [m] (the drive channel)."""
         return d
 
+    def true_force(self, force: Array, force_rate: Array, t: Array) -> Array:
+        """Logged -> true load-cell force at the block's time (the drive channel; first order:
+        the inverse of ``measured_force`` about the logged value; ``force_rate`` [N/s] the
+        logged force's rate)."""
+        return force - (self.measured_force(force, t) - force)
+
 
 class EncoderOffset(SensorCandidate):
     """Swingarm encoder zero error: the logged angle is the true one plus ``offset``."""
@@ -474,6 +480,9 @@ class TimeSkew(SensorCandidate):
 
     def force_sample_angle(self, theta, theta_dot):
         return theta - np.asarray(self.delay, float) * theta_dot, theta_dot
+
+    def true_force(self, force, force_rate, t):
+        return force + np.asarray(self.delay, float) * force_rate      # the force ``delay`` later
 
 
 class ActuatorScale(SensorCandidate):

@@ -352,6 +352,7 @@ class Evaluator:
                                               acc=pre["acc"][None])[0]
                 pre["slope"] = self._phi_slope(self.m_lc, s.theta, s.theta_dot, pre["phi"], pre["acc"])
                 if pre["drive"] is not None:   # the nominal drive length: the lag's second-order term
+                    pre["drive"]["force_rate"] = np.gradient(s.force, s.t) if s.n > 2 else np.zeros(s.n)
                     d_nom = self._drive_length(self.m_lc, 0, s.theta[None], s.theta_dot[None], s.force[None],
                                                pre["phi"][None], s.t[None] - s.t[0])[0]
                     pre["drive"]["lag_term"] = drive_lag_term(s, pre["drive"], d_nom)
@@ -553,8 +554,8 @@ class Evaluator:
                 per_item[b].append(r[b])
             if pre["drive"] is not None:
                 f_true = np.broadcast_to(s.force, (P, s.n))
-                for e in sensors:                 # logged -> true force (first order)
-                    f_true = f_true - (e.measured_force(f_true, t_rel) - f_true)
+                for e in sensors:                 # logged -> true force at the block's time (first order)
+                    f_true = e.true_force(f_true, pre["drive"]["force_rate"], t_rel)
                 om_d = np.broadcast_to(s.theta_dot, (P, s.n))
                 d_pred = self._drive_length(model, len(forces), th_drive, om_d, f_true, phi, t_rel)
                 rd = drive_residual(s, pre["drive"], d_pred, sensors)
