@@ -157,3 +157,16 @@ def test_a_pin_clearance_is_not_taken_for_an_actuator_scale_error(fr):
     lockstep_lm(ev, [st], max_iter=10)
     sd = float(np.sqrt(covariance(st)[0, 0]))
     assert abs(st.x[0]) < max(2.0 * sd, 1e-3)
+
+
+def test_a_load_cell_time_skew_is_taken_up_in_the_drive_channel(fr):
+    """A late-stamped load cell makes the drive channel, which predicts the length from the
+    logged force, see the force of another time; the time-skew candidate gives the force at the
+    block's time (first order), so at the truth it removes most of that misfit."""
+    data = G.generate(fr, ("time_skew", {"delay": 0.5}), G.Protocol(sweep_period=32.0, impulse_angles_deg=()),
+                      seed=4)
+    ev = Evaluator(fr, data, library(["time_skew"]))
+    z0 = _drive_block(ev)
+    z1 = _drive_block(ev, ["time_skew"], {"time_skew.delay": 0.5})
+    rms0, rms1 = np.sqrt(np.mean(z0**2)), np.sqrt(np.mean(z1**2))
+    assert rms0 > 2.0 and rms1 < 0.5 * rms0
