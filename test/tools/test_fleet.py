@@ -189,3 +189,32 @@ def test_a_candidate_with_a_parameter_at_a_bound_is_not_compared():
     e = compare.entry(rep)["candidate_parameters"]
     assert not e["stiction.velocity"]["comparable"] and not e["stiction.peak"]["comparable"]
     assert not e["damping.c_up"]["comparable"] and e["friction.torque_up"]["comparable"]
+
+
+def test_the_workers_take_the_costliest_task_first_and_ties_keep_their_order():
+    from vertex_suspension.tools.fleet.runner import longest_first
+    tasks = [Task("a", square, cost=1.0), Task("b", square, cost=5.0), Task("c", square),
+             Task("d", square, cost=5.0), Task("e", square, cost=3.0)]
+    assert [t.key for t in longest_first(tasks)] == ["b", "d", "e", "a", "c"]
+    assert [t.key for t in longest_first([Task("x", square), Task("y", square)])] == ["x", "y"]
+
+
+def test_a_trial_is_estimated_from_its_effects_and_its_protocols_before_it_runs():
+    from vertex_suspension.diagnosis import generate as G
+    from vertex_suspension.tools.fleet.jobs import TRIAL_CPU_S, trial_cost
+    small = (G.SMALL_TRAIN, G.SMALL_HOLDOUT)
+    # the short protocol's estimates are the recorded CPU seconds, an effect alone or none
+    for name, cpu in TRIAL_CPU_S.items():
+        assert trial_cost([] if name == "none" else [name], *small) == pytest.approx(cpu)
+    costliest = max((k for k in TRIAL_CPU_S if k != "none"), key=TRIAL_CPU_S.get)
+    cheapest = min((k for k in TRIAL_CPU_S if k != "none"), key=TRIAL_CPU_S.get)
+    assert trial_cost([costliest], *small) > trial_cost([cheapest], *small)
+    # a second effect adds its own share; an effect the table lacks counts as the median one
+    assert trial_cost([costliest, cheapest], *small) == pytest.approx(
+        trial_cost([costliest], *small) + TRIAL_CPU_S[cheapest] - TRIAL_CPU_S["none"])
+    others = sorted(v for k, v in TRIAL_CPU_S.items() if k != "none")
+    assert trial_cost(["an_effect_not_measured"], *small) == pytest.approx(others[len(others) // 2])
+    # the full protocol records longer: every trial costs more, in the same ratio
+    ratio = trial_cost([costliest], G.TRAIN, G.HOLDOUT) / trial_cost([costliest], *small)
+    assert ratio > 1.0
+    assert trial_cost([], G.TRAIN, G.HOLDOUT) / trial_cost([], *small) == pytest.approx(ratio)

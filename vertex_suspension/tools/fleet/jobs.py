@@ -19,7 +19,7 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 from ...model.params import ConfigError
 from .runner import Task, run_tasks
@@ -152,13 +152,48 @@ def _report(doc: dict, outdir: Path, incomplete: dict | None = None) -> None:
 # ---------------------------------------------------------------------------------------------
 # blindtest: one task per trial
 # ---------------------------------------------------------------------------------------------
+#: CPU seconds of one blind-test trial on the short protocol (``--small``): effect-free, and with
+#: each effect injected alone (one trial each, seed 7, this package's trial code; measured with
+#: ``time.process_time`` in one process, so the machine's load does not enter). Only their ratios
+#: are used: they order a run's trials, the costliest first, so that two workers end together.
+TRIAL_CPU_S = {"none": 30.3, "geometry": 86.1, "backlash": 43.6, "friction": 43.2, "stiction": 40.5,
+               "damping": 40.4, "mass": 34.6, "spring": 32.5, "load_cell_drift": 28.0, "encoder_offset": 27.5,
+               "load_cell_offset": 26.1, "time_skew": 25.9, "load_cell_scale": 25.5}
+
+
+def _protocol_s(pr) -> float:
+    """A protocol's recorded length (s): the sweep and the impulses."""
+    return float(pr.sweep_cycles * pr.sweep_period
+                 + len(pr.impulse_angles_deg) * (pr.pre + pr.post + max(pr.duration_range)))
+
+
+def trial_cost(spec, train, hold) -> float:
+    """The estimated CPU seconds of a trial, before it runs: the effect-free trial's plus, per
+    injected effect, what that effect added (or saved) in :data:`TRIAL_CPU_S` (an effect not
+    listed there: the median effect), scaled by the protocols' length against the short
+    protocol's. Combinations are estimated as the sum of their effects' shares, an assumption
+    no measurement here has checked."""
+    from ...diagnosis import generate as G
+
+    labels = list(spec.get("effects", []) if isinstance(spec, Mapping) else spec)
+    base = TRIAL_CPU_S["none"]
+    effects = sorted(v for k, v in TRIAL_CPU_S.items() if k != "none")
+    typical = effects[len(effects) // 2] if effects else base
+    cost = max(0.1 * base, base + sum(TRIAL_CPU_S.get(e, typical) - base for e in labels))
+    scale = (_protocol_s(train) + _protocol_s(hold)) / (_protocol_s(G.SMALL_TRAIN) + _protocol_s(G.SMALL_HOLDOUT))
+    return cost * scale
+
+
 def blindtest_fleet(p, trials: int, seed: int, out: str | Path, executor, train=None, hold=None,
                     effects: Sequence[str] | None = None, levels: tuple[float, float] = (0.0, 1.0),
-                    progress: bool = True, combos: int = 1, inject: Sequence[str] | None = None) -> dict:
+                    progress: bool = True, combos: int = 1, inject: Sequence[str] | None = None,
+                    longest_first: bool = True) -> dict:
     """The blind test with one task per trial (:func:`~vertex_suspension.diagnosis.blindtest.trial`),
     the trials and their seeds drawn exactly as the serial :func:`~.blindtest.run` draws them;
-    ``blindtest.json`` / ``.md`` as the serial run writes them (rewritten as trials finish), the
-    fleet ``summary.json`` beside them."""
+    ``blindtest.json`` / ``.md`` as the serial run writes them (rewritten as trials finish, in
+    the serial run's order), the fleet ``summary.json`` beside them. The workers take the trials
+    with the largest estimated cost (:func:`trial_cost`) first; ``longest_first=False``: in the
+    serial run's order (the benchmark's comparison)."""
     import numpy as np
 
     from ...diagnosis import blindtest
@@ -177,7 +212,8 @@ def blindtest_fleet(p, trials: int, seed: int, out: str | Path, executor, train=
     width = max(3, len(str(len(sched))))
     tasks = [Task(f"trial_{i:0{width}d}", blindtest.trial, (spec, sd, settings),
                   inputs={"index": i, "spec": list(spec) if not isinstance(spec, str) else spec, "seed": sd,
-                          "settings": repr(settings)})
+                          "settings": repr(settings)},
+                  cost=trial_cost(spec, train, hold) if longest_first else None)
              for i, (spec, sd) in enumerate(zip(sched, seeds))]
     order = {t.key: i for i, t in enumerate(tasks)}
     done: dict[str, dict] = {}

@@ -35,10 +35,12 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import logging
 import math
 import os
 import socket
 import sys
+import threading
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -63,6 +65,19 @@ class Task:
     args: tuple = ()
     kwargs: dict = field(default_factory=dict)
     inputs: dict = field(default_factory=dict)     #: JSON description of the inputs (resume check)
+    #: estimated cost, known before the task runs (any unit, compared within one run only): the
+    #: workers take the costliest first so that none sits idle at the end (``None``: unknown)
+    cost: float | None = None
+
+
+def longest_first(tasks: Sequence[Task]) -> list[Task]:
+    """The tasks in the order to hand them to the workers: the largest estimated cost first
+    (ties and tasks without an estimate in their given order, after those with one). Run on
+    several workers, the list-scheduling rule that ends closest to the ideal share of the total
+    work (longest processing time first); the outputs are put back in the tasks' own order by
+    the caller."""
+    idx = {id(t): i for i, t in enumerate(tasks)}
+    return sorted(tasks, key=lambda t: (t.cost is None, -(t.cost or 0.0), idx[id(t)]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -114,6 +129,7 @@ def execute(fn: Callable[..., Any], args: tuple, kwargs: dict, key: str, pid_dir
             pid_file.write_text(f"{pid}\n")
     before = numba_counters()
     buf = io.StringIO()
+    c0 = time.process_time()
     t0 = time.perf_counter()
     out: dict[str, Any] = {"pid": pid, "host": socket.gethostname()}
     try:
@@ -127,6 +143,7 @@ def execute(fn: Callable[..., Any], args: tuple, kwargs: dict, key: str, pid_dir
         out["retryable"] = isinstance(exc, RETRYABLE_ERRORS)
         out["traceback"] = "".join(traceback.format_exception(exc)[-4:])
     out["seconds"] = time.perf_counter() - t0
+    out["cpu_seconds"] = time.process_time() - c0      #: this process's CPU time: the task's cost on a shared machine
     after = numba_counters()
     out["numba"] = {"kernels": after["kernels"],
                     "cache_hits": after["cache_hits"] - before["cache_hits"],
@@ -168,18 +185,69 @@ def numba_cache_dir() -> str | None:
     return os.path.abspath(d) if d else None
 
 
+#: what a command's own local Ray leaves out of ``ray.init``'s head node: the autoscaler's
+#: monitor (a fixed local session has nothing to scale, and on ``ray.shutdown`` it ignores
+#: SIGTERM until it is killed a second later) and the log monitor (it only forwards the workers'
+#: output to the driver, which these sessions turn off: ``log_to_driver=False``)
+LEAN_HEAD = {"no_monitor": True, "include_log_monitor": False}
+
+#: Ray settings of a command's own local session: the workers run at the command's priority
+#: (Ray lowers its workers' by nice 15 by default: on a machine shared with other work they then
+#: get a small share of the CPU while the serial command would get a full one)
+LOCAL_SYSTEM_CONFIG = {"worker_niceness": 0}
+
+
+def _lean_params():
+    """``ray.init`` builds its head node's parameters with ``ray._private.parameter.RayParams``
+    and takes no option for these two processes (``ray start`` has ``--no-monitor`` and
+    ``--include-log-monitor``); a subclass that sets them, used for the duration of one
+    ``ray.init`` call. ``None`` when this Ray has no such class (then the full head starts)."""
+    try:
+        from ray._private import parameter
+        base = parameter.RayParams
+    except (ImportError, AttributeError):       # pragma: no cover - another Ray layout
+        return None, None
+
+    class LeanRayParams(base):
+        def __init__(self, *a, **kw):
+            super().__init__(*a, **kw)
+            if not getattr(self, "gcs_address", None):       # a new head node, not a connection
+                for k, v in LEAN_HEAD.items():
+                    if hasattr(self, k):
+                        setattr(self, k, v)
+
+    return parameter, LeanRayParams
+
+
+class _QuietThreadStart(logging.Filter):
+    """``ray.init`` off the main thread warns that it set no SIGTERM handler; the executor sets
+    the same handler on the main thread itself."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "SIGTERM handler is not set" not in record.getMessage()
+
+
 class RayExecutor:
     """Run the tasks as Ray tasks, as many at a time as the cluster has CPUs.
 
     ``workers``: start a local Ray with that many CPUs (no dashboard). ``address``: join a
     running cluster (``ray start --head`` on one machine, ``ray start --address HEAD:6379`` on
     the others; ``auto`` finds the local one). A Ray session already started in this process
-    (``ray.is_initialized()``) is used as it is and left running."""
+    (``ray.is_initialized()``) is used as it is and left running.
+
+    A local session is started lean (:data:`LEAN_HEAD`, usage statistics off unless
+    ``RAY_USAGE_STATS_ENABLED`` says otherwise), with no more CPUs than there are tasks
+    (``tasks``, when known: each CPU is a worker process Ray starts and imports at once), and
+    its workers import ``preload`` (the tasks' modules) as they start, before they take work.
+    ``background=True`` starts it in a thread, so that the command's own preparation (reading
+    its inputs, loading the configuration) runs meanwhile; the first use waits for it, and an
+    error of the start is raised there."""
 
     kind = "ray"
 
     def __init__(self, workers: int | None = None, address: str | None = None,
-                 cache_dir: str | None = None, env: Mapping[str, str] | None = None):
+                 cache_dir: str | None = None, env: Mapping[str, str] | None = None,
+                 tasks: int | None = None, preload: Sequence[str] = (), background: bool = False):
         if workers is not None and workers < 1:
             raise FleetError(f"--workers must be at least 1 (got {workers})")
         try:
@@ -197,20 +265,87 @@ class RayExecutor:
         if self.cache_dir and (address or cache_dir):
             self.env.setdefault("NUMBA_CACHE_DIR", self.cache_dir)
         self.address = address
+        self.requested = int(workers) if workers else None
         self.started = False
-        if not ray.is_initialized():
-            opts: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                    "configure_logging": False}
-            try:
-                if address:
-                    ray.init(address=address, **opts)
-                else:
-                    ray.init(num_cpus=int(workers or os.cpu_count() or 1), **opts)
-            except Exception as exc:  # noqa: BLE001 - a clear error, not a trace
-                raise FleetError(f"cannot start Ray ({'address ' + address if address else 'local'}): {exc}") from exc
-            self.started = True
+        self._remote = None
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        self._up = threading.Event()
+        self._down = threading.Event()
+        self.start_s: float | None = None
+        if ray.is_initialized():
+            self._connected()
+            return
+        cpus = int(workers or os.cpu_count() or 1)
+        if tasks is not None and tasks >= 1:
+            cpus = min(cpus, int(tasks))
+        self.started = True
+        if background and threading.current_thread() is threading.main_thread():
+            _set_sigterm_exit()
+            self._thread = threading.Thread(target=self._start_and_hold, args=(cpus, tuple(preload)),
+                                            name="ray-session", daemon=True)
+            self._thread.start()
+        else:
+            self._start(cpus, tuple(preload))
+            self._ready()
+
+    def _start_and_hold(self, cpus: int, preload: tuple[str, ...]) -> None:
+        """The background start. The thread stays until :meth:`close`: Ray's processes are
+        bound to the thread that started them (``PR_SET_PDEATHSIG``) and die with it."""
+        try:
+            self._start(cpus, preload)
+        finally:
+            self._up.set()
+        self._down.wait()
+
+    def _start(self, cpus: int, preload: tuple[str, ...]) -> None:
+        ray = self.ray
+        t0 = time.perf_counter()
+        opts: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+        quiet = _QuietThreadStart()
+        log = logging.getLogger("ray._private.worker")
+        log.addFilter(quiet)
+        try:
+            if self.address:
+                ray.init(address=self.address, **opts)
+            else:
+                os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+                opts["_system_config"] = dict(LOCAL_SYSTEM_CONFIG)
+                if preload:
+                    opts["_system_config"]["preload_python_modules"] = list(preload)
+                module, lean = _lean_params()
+                if lean is not None:
+                    module.RayParams = lean
+                try:
+                    ray.init(num_cpus=cpus, **opts)
+                finally:
+                    if lean is not None:
+                        module.RayParams = lean.__mro__[1]
+        except BaseException as exc:  # noqa: BLE001 - raised where the session is first used
+            self.started = False
+            self._error = exc
+        finally:
+            log.removeFilter(quiet)
+            self.start_s = time.perf_counter() - t0
+
+    def _ready(self) -> None:
+        """Wait for a background start; raise its error as a :class:`FleetError`."""
+        if self._thread is not None:
+            self._up.wait()
+        if self._error is not None:
+            exc, self._error = self._error, None
+            where = "address " + self.address if self.address else "local"
+            raise FleetError(f"cannot start Ray ({where}): {exc}") from exc
+        if self._remote is None:
+            self._connected()
+
+    def _connected(self) -> None:
+        ray = self.ray
         cpus = int(ray.cluster_resources().get("CPU", 1))
-        self.workers = int(workers) if workers and not address else cpus
+        # a joined cluster: all its CPUs; a session this executor started: its CPUs (the workers
+        # asked for, or fewer when there are fewer tasks); a session already running here: the
+        # workers asked for, else all its CPUs
+        self.workers = cpus if self.address or self.started else (self.requested or cpus)
         opts = {"runtime_env": {"env_vars": dict(self.env)}} if self.env else {}
         # without a runtime environment of their own the tasks go to the workers started with
         # the session; with one (a joined cluster's cache folder, extra variables) Ray starts
@@ -218,14 +353,18 @@ class RayExecutor:
         self._remote = ray.remote(execute).options(num_cpus=1, max_retries=0, **opts)
 
     def describe(self) -> dict:
+        self._ready()
         return {"kind": self.kind, "workers": self.workers, "address": self.address,
+                "requested_workers": self.requested,
                 "cluster_cpus": int(self.ray.cluster_resources().get("CPU", 0)),
+                "ray_start_s": self.start_s,
                 "numba_cache_dir": self.cache_dir or "numba's default (beside the modules)"}
 
     def run(self, tasks: Sequence[Task], pid_dir: str | None):
+        self._ready()
         ray = self.ray
         pending = {}
-        queue = list(tasks)
+        queue = longest_first(tasks)
         limit = max(1, self.workers)
 
         def submit():
@@ -252,9 +391,30 @@ class RayExecutor:
                     ray.cancel(ref, force=True)
 
     def close(self) -> None:
-        if self.started:
-            self.ray.shutdown()
-            self.started = False
+        if self._thread is not None:
+            self._up.wait()                    # a start still under way: let it finish, then stop
+        try:
+            if self.started:
+                self.ray.shutdown()
+                self.started = False
+        finally:
+            if self._thread is not None:
+                self._down.set()
+                self._thread.join()
+                self._thread = None
+
+
+def _set_sigterm_exit() -> None:
+    """What ``ray.init`` does on the main thread: SIGTERM exits through ``sys.exit`` (so that
+    the session is shut down by its exit handler)."""
+    import signal
+
+    def handler(signum, frame):
+        sys.exit(signum)
+
+    with contextlib.suppress(ValueError, OSError):
+        if signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
+            signal.signal(signal.SIGTERM, handler)
 
 
 def _ray_reason(exc: BaseException) -> str:
@@ -266,11 +426,13 @@ def _ray_reason(exc: BaseException) -> str:
     return f"{name}: {first[:300]}"
 
 
-def make_executor(workers: int | None = None, address: str | None = None) -> InProcess | RayExecutor:
-    """No flag: in-process; ``workers`` or ``address``: Ray."""
+def make_executor(workers: int | None = None, address: str | None = None, tasks: int | None = None,
+                  preload: Sequence[str] = (), background: bool = False) -> InProcess | RayExecutor:
+    """No flag: in-process; ``workers`` or ``address``: Ray (see :class:`RayExecutor` for
+    ``tasks``, ``preload`` and ``background``)."""
     if workers is None and not address:
         return InProcess()
-    return RayExecutor(workers=workers, address=address)
+    return RayExecutor(workers=workers, address=address, tasks=tasks, preload=preload, background=background)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -336,6 +498,8 @@ def run_tasks(tasks: Sequence[Task], executor, state_path: str | Path, command: 
             records[t.key] = {**rec, "resumed": True}
         else:
             records[t.key] = {"status": "pending", "inputs": _jsonable(t.inputs), "attempts": 0, "failures": []}
+            if t.cost is not None:
+                records[t.key]["estimated_cost"] = float(t.cost)
             todo.append(t)
     t_start = time.perf_counter()
     head = {"fleet_state_version": STATE_VERSION, "command": command, "engine": executor.describe(),
@@ -373,7 +537,8 @@ def run_tasks(tasks: Sequence[Task], executor, state_path: str | Path, command: 
                 rec = records[t.key]
                 rec["attempts"] = attempts[t.key]
                 if out.get("ok"):
-                    rec.update({"status": "done", "seconds": out.get("seconds"), "worker": {
+                    rec.update({"status": "done", "seconds": out.get("seconds"),
+                                "cpu_seconds": out.get("cpu_seconds"), "worker": {
                         "pid": out.get("pid"), "host": out.get("host")}, "peak_rss_mb": out.get("peak_rss_mb"),
                         "numba": out.get("numba"), "result": _jsonable(out.get("result"))})
                     rec.pop("reason", None)
