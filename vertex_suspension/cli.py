@@ -8,6 +8,7 @@ those modules; adding a command never touches another command's code.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import sys
 from typing import Sequence
@@ -39,6 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if any(a == "--workers" or a.startswith("--workers=") for a in argv):
+        with contextlib.suppress(ModuleNotFoundError):       # a local Ray starts while the parser loads
+            from .tools.fleet.cli import start_early
+            start_early(argv)
     args = build_parser().parse_args(argv)
     try:
         return int(args.handler(args))

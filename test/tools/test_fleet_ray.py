@@ -33,7 +33,7 @@ from vertex_suspension.model.params import load_config  # noqa: E402
 from vertex_suspension.ros.replay import cmd_replay  # noqa: E402
 from vertex_suspension.tools.design.cli import cmd_design  # noqa: E402
 from vertex_suspension.tools.fleet.jobs import blindtest_fleet, cmd_replay_fleet  # noqa: E402
-from vertex_suspension.tools.fleet.runner import RayExecutor  # noqa: E402
+from vertex_suspension.tools.fleet.runner import LOCAL_SYSTEM_CONFIG, RayExecutor  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 BAGS = ROOT / "bags"
@@ -46,7 +46,8 @@ TIMING = {"wall_s", "real_time_factor", "generate_s", "diagnose_s", "median_diag
 def session():
     if ray.is_initialized():
         ray.shutdown()
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    # the workers at this process's priority, as a command's own session runs them
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _system_config=dict(LOCAL_SYSTEM_CONFIG))
     yield ray
     ray.shutdown()
 
@@ -163,6 +164,9 @@ def test_blindtest_fleet_gives_the_serial_blind_test(session, tmp_path):
     serial = blindtest.run(p, 2, 11, tmp_path / "serial", progress=False, **kw)
     fleet = blindtest_fleet(p, 2, 11, tmp_path / "fleet", RayExecutor(workers=2), progress=False, **kw)
     assert fleet["fleet"]["counts"] == {"done": 2}
+    # each trial's cost estimated before it ran, its wall and CPU time recorded
+    recs = fleet["fleet"]["tasks"].values()
+    assert all(r["estimated_cost"] > 0 and r["cpu_seconds"] > 0 and r["seconds"] > 0 for r in recs)
     a = json.loads((tmp_path / "fleet" / "blindtest.json").read_text())
     b = json.loads((tmp_path / "serial" / "blindtest.json").read_text())
     assert [r["truth"] for r in a["results"]] == [r["truth"] for r in serial["results"]]
@@ -237,3 +241,42 @@ def test_ray_address_joins_a_running_cluster(session, tmp_path):
     assert doc["tasks"]["impulse_06"]["status"] == "done"
     assert (out / "impulse_06" / "outputs.csv").exists()
     assert ray.is_initialized()                  # the joining command left the cluster running
+
+
+LOCAL_PROBE = r'''
+import json, os, sys
+import ray
+from vertex_suspension.tools.fleet.runner import RayExecutor, Task, run_tasks
+
+def probe():
+    return {"nice": os.nice(0), "preloaded": "vertex_suspension.ros.replay" in sys.modules}
+
+ex = RayExecutor(workers=2, tasks=1, preload=["vertex_suspension.ros.replay"], background=True)
+try:
+    doc = run_tasks([Task("probe", probe)], ex, sys.argv[1], "probe", progress=False)
+    head = sorted(ray._private.worker._global_node.all_processes)
+finally:
+    ex.close()
+print(json.dumps({"doc": doc, "head": head, "after_close": ray.is_initialized()}))
+'''
+
+
+def test_a_commands_own_local_ray_is_lean_sized_to_its_tasks_and_runs_at_the_commands_priority(tmp_path):
+    """A local session started by the executor itself (not this module's): in a process of its
+    own, since one process holds one Ray session."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    r = subprocess.run([sys.executable, "-c", LOCAL_PROBE, str(tmp_path / "summary.json")], capture_output=True,
+                       text=True, timeout=600, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    doc = out["doc"]
+    assert doc["tasks"]["probe"]["status"] == "done"
+    # one task: one worker of the two asked for
+    assert doc["engine"]["workers"] == 1 and doc["engine"]["cluster_cpus"] == 1
+    assert doc["engine"]["requested_workers"] == 2 and doc["engine"]["ray_start_s"] > 0
+    # the worker imported the task's modules as it started, and runs at this process's priority
+    assert doc["tasks"]["probe"]["result"] == {"nice": os.nice(0), "preloaded": True}
+    # the head without the autoscaler's monitor and the log monitor; the session stopped
+    assert "gcs_server" in out["head"] and "raylet" in out["head"]
+    assert "monitor" not in out["head"] and "log_monitor" not in out["head"]
+    assert out["after_close"] is False

@@ -9,7 +9,9 @@ log-time order).
 from __future__ import annotations
 
 import argparse
-from typing import Any, Callable
+import atexit
+import contextlib
+from typing import Any, Callable, Sequence
 
 from ...model.params import ConfigError
 
@@ -25,10 +27,103 @@ def _engine_flags(p: argparse.ArgumentParser) -> None:
                    help="run the tasks on a running Ray cluster (ray start --head; 'auto' for the local one)")
 
 
-def _executor(a: argparse.Namespace):
-    from .runner import FleetError, make_executor
+#: what the workers of a command's tasks import as they start (before they take work)
+PRELOAD = {"replay": ("vertex_suspension.tools.fleet.jobs", "vertex_suspension.ros.replay"),
+           "blindtest": ("vertex_suspension.tools.fleet.jobs", "vertex_suspension.diagnosis.blindtest"),
+           "design": ("vertex_suspension.tools.fleet.jobs", "vertex_suspension.tools.design.compute"),
+           "diagnose": ("vertex_suspension.tools.fleet.compare", "vertex_suspension.diagnosis.engine"),
+           "identify": ("vertex_suspension.tools.fleet.compare", "vertex_suspension.diagnosis.engine")}
+
+
+def _task_count(a: argparse.Namespace) -> int | None:
+    """The number of tasks when the arguments give it (a local Ray starts no more workers)."""
+    if a.command == "replay":
+        return len(a.bags) or None
+    if a.command == "blindtest":
+        return a.trials if a.trials and a.trials > 0 else None
+    return None
+
+
+#: a local Ray started by :func:`start_early` for this command line, until its command takes it
+_EARLY: dict[str, Any] = {}
+
+
+def _option_int(argv: list[str], name: str) -> int | None:
+    for i, tok in enumerate(argv):
+        val = tok[len(name) + 1:] if tok.startswith(name + "=") else (
+            argv[i + 1] if tok == name and i + 1 < len(argv) else None)
+        if val is not None:
+            try:
+                return int(val)
+            except ValueError:
+                return None
+    return None
+
+
+def _bags_named(argv: list[str]) -> int:
+    """How many words of the command line are bags (a rosbag2 folder, or its storage file)."""
+    from pathlib import Path
+    n = 0
+    for tok in argv[1:]:
+        if tok.startswith("-"):
+            continue
+        p = Path(tok)
+        with contextlib.suppress(OSError):
+            if (p / "metadata.yaml").is_file() or (p.suffix in (".mcap", ".db3") and p.is_file()):
+                n += 1
+    return n
+
+
+def start_early(argv: Sequence[str]) -> None:
+    """Start the local Ray of a ``COMMAND ... --workers N`` command line in the background, before
+    the command-line parser loads the commands' modules: Ray's start (seconds) then overlaps
+    that loading and the command's own preparation. The command's handler takes the session
+    (:func:`_executor`); a command line that does not reach it (a parse error, ``--help``)
+    stops the session at exit. Anything unusual (no such command, ``--ray``, a Ray already
+    running in this process) starts nothing here: the command then starts its engine itself."""
+    argv = list(argv)
+    if not argv or argv[0] not in ENGINE_COMMANDS or _EARLY or any(t in ("-h", "--help") for t in argv):
+        return
+    workers = _option_int(argv, "--workers")
+    if workers is None or workers < 1 or any(t == "--ray" or t.startswith("--ray=") for t in argv):
+        return
+    if argv[0] in ("diagnose", "identify") and not any(t.startswith("--manifest") for t in argv):
+        return
+    tasks = {"replay": lambda: _bags_named(argv) or None,
+             "blindtest": lambda: _option_int(argv, "--trials")}.get(argv[0], lambda: None)()
     try:
-        return make_executor(a.workers, a.ray)
+        import ray
+        if ray.is_initialized():
+            return
+        from .runner import RayExecutor
+        ex = RayExecutor(workers=workers, tasks=tasks, preload=PRELOAD.get(argv[0], ()), background=True)
+    except Exception:  # noqa: BLE001 - the command starts (and reports) its engine itself
+        return
+    _EARLY.update(executor=ex, command=argv[0], workers=workers)
+    atexit.register(_discard_early)
+
+
+def _discard_early() -> None:
+    ex = _EARLY.pop("executor", None)
+    _EARLY.clear()
+    if ex is not None:
+        with contextlib.suppress(Exception):
+            ex.close()
+
+
+def _executor(a: argparse.Namespace):
+    """The engine: the session :func:`start_early` started for this command line, else a new one
+    (a local Ray starts in the background while the command reads its inputs)."""
+    from .runner import FleetError, make_executor
+    early = _EARLY.get("executor")
+    if early is not None:
+        if _EARLY.get("command") == a.command and _EARLY.get("workers") == a.workers and not a.ray:
+            _EARLY.clear()
+            return early
+        _discard_early()
+    try:
+        return make_executor(a.workers, a.ray, tasks=_task_count(a), preload=PRELOAD.get(a.command, ()),
+                             background=True)
     except FleetError as exc:
         raise ConfigError(str(exc)) from None
 
