@@ -11,16 +11,24 @@ cores free and read the figures as what one run measured).
   fixed costs of a command are ``ray_overhead_s``.
 * ``blindtest_speedup_2w``: 8 blind-test trials (seed 2026, the short protocol ``--small``:
   ``SMALL_TRAIN`` / ``SMALL_HOLDOUT``), serial ``blindtest.run`` against the same 2 Ray
-  workers.
+  workers, the trials with the largest estimated cost first;
+  ``blindtest_speedup_2w_submission_order``: the same on Ray with the trials handed out in the
+  serial run's order (the fleet's order before the cost estimate). ``blindtest_list_makespan_*``:
+  the end of the last trial had each trial taken the CPU seconds it took on Ray, on two workers
+  that never wait, in either order, against the sum (a ratio the machine's load does not enter).
 * ``ray_overhead_s``: one bag (``bags/impulse_00``) through ``replay --workers 2`` (Ray start,
-  the task, shutdown: the whole command) minus the same bag replayed in-process.
+  the task, shutdown: the whole command) minus the same bag replayed in-process: the median of
+  ``N_PAIRS`` alternating pairs of the two commands. ``ray_breakdown_*``: the pieces of that
+  command's Ray part, in this process: ``import ray`` (in a fresh interpreter, minus the
+  interpreter's start), the local session's start, the one-bag task from submission to result
+  against its time in the worker, and the shutdown.
   ``ray_overhead_cluster_s``: the whole command joining a running cluster (``--ray ADDRESS``,
   the bench's session standing in for ``ray start --head``) minus the in-process command.
   ``ray_overhead_session_s``: the same on a running session, in a worker started for the task
   (its own runtime environment): submission, the worker's start-up and its imports.
 * ``worker_peak_rss_mb``: the largest peak resident memory of a worker over these runs.
 
-Each figure is one measurement (the runs take minutes), not a median.
+Each figure but the one-bag ones is one measurement (the runs take minutes), not a median.
 """
 from __future__ import annotations
 
@@ -28,6 +36,7 @@ import contextlib
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -42,6 +51,7 @@ os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [os.environ
 
 N_BAGS = 8
 N_TRIALS = 8
+N_PAIRS = 5
 SEED = 2026
 _MEMO: dict[str, float] = {}
 
@@ -71,7 +81,8 @@ def _run() -> None:
     from vertex_suspension.model.params import load_config
     from vertex_suspension.ros.replay import cmd_replay
     from vertex_suspension.tools.fleet.jobs import blindtest_fleet, cmd_replay_fleet
-    from vertex_suspension.tools.fleet.runner import InProcess, RayExecutor
+    from vertex_suspension.tools.fleet.cli import PRELOAD
+    from vertex_suspension.tools.fleet.runner import LOCAL_SYSTEM_CONFIG, InProcess, RayExecutor
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_fleet_"))
     rss: list[float] = []
@@ -84,21 +95,50 @@ def _run() -> None:
                         "--workers", "2", "--no-progress", "--no-plots"], check=True, cwd=ROOT,
                        stdout=subprocess.DEVNULL)
 
-        # one bag: the whole command through Ray, against in-process
+        # one bag: the whole command through Ray, against in-process, in alternating pairs
         t = time.perf_counter()
         cmd_replay([one], str(tmp / "one_serial"), progress=False)
         serial_one = time.perf_counter() - t
+        pairs = []
+        for i in range(N_PAIRS):
+            walls = []
+            for flags in ([], ["--workers", "2"]):
+                t = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "vertex_suspension", "replay", one, "--out",
+                                str(tmp / f"one_{i}_{len(flags)}"), *flags, "--no-progress"], check=True, cwd=ROOT,
+                               stdout=subprocess.DEVNULL)
+                walls.append(time.perf_counter() - t)
+            pairs.append(walls)
+        serial_one_cmd = statistics.median(w[0] for w in pairs)
+        ray_one_cmd = statistics.median(w[1] for w in pairs)
+        overhead = statistics.median(w[1] - w[0] for w in pairs)
+        _MEMO["ray_overhead_pairs_s"] = [round(w[1] - w[0], 2) for w in pairs]
+
+        # the Ray part of that command, piece by piece, in this process
+        bd = {}
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "vertex_suspension", "replay", one, "--out", str(tmp / "one_ray"),
-                        "--workers", "2", "--no-progress"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
-        ray_one_cmd = time.perf_counter() - t
+        subprocess.run([sys.executable, "-c", "pass"], check=True)
+        bare = time.perf_counter() - t
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "vertex_suspension", "replay", one, "--out", str(tmp / "one_cli"),
-                        "--no-progress"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
-        serial_one_cmd = time.perf_counter() - t
+        subprocess.run([sys.executable, "-c", "import ray"], check=True)
+        bd["ray_breakdown_import_s"] = time.perf_counter() - t - bare
+        t = time.perf_counter()
+        ex = RayExecutor(workers=2, tasks=1, preload=PRELOAD["replay"])
+        bd["ray_breakdown_start_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        cmd_replay_fleet([one], str(tmp / "one_breakdown"), None, ex, progress=False)
+        bd["ray_breakdown_task_s"] = time.perf_counter() - t
+        doc = json.loads((tmp / "one_breakdown" / "summary.json").read_text())
+        bd["ray_breakdown_task_in_worker_s"] = doc["tasks"]["impulse_00"]["seconds"]
+        t = time.perf_counter()
+        ex.close()
+        bd["ray_breakdown_shutdown_s"] = time.perf_counter() - t
+        bd["ray_breakdown_serial_task_s"] = serial_one
+        _MEMO.update(bd)
 
         t = time.perf_counter()
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+                 _system_config=dict(LOCAL_SYSTEM_CONFIG))     # the workers at a command's priority
         ray_start = time.perf_counter() - t
         t = time.perf_counter()
         cmd_replay_fleet([one], str(tmp / "one_session"), None, RayExecutor(workers=2, env={"BENCH": "one"}),
@@ -136,9 +176,25 @@ def _run() -> None:
         res = blindtest_fleet(p, N_TRIALS, SEED, tmp / "bt_ray", RayExecutor(workers=2),
                               progress=False, **kw)
         bt_ray = time.perf_counter() - t
+        t = time.perf_counter()
+        blindtest_fleet(p, N_TRIALS, SEED, tmp / "bt_ray_given", RayExecutor(workers=2),
+                        progress=False, longest_first=False, **kw)
+        bt_ray_given = time.perf_counter() - t
         rss += [r["peak_rss_mb"] for r in res["fleet"]["tasks"].values() if r.get("peak_rss_mb")]
-        same = json.loads((tmp / "bt_serial" / "blindtest.json").read_text())["confusion"] == \
-            json.loads((tmp / "bt_ray" / "blindtest.json").read_text())["confusion"]
+        serial_doc = json.loads((tmp / "bt_serial" / "blindtest.json").read_text())
+        same = all(serial_doc["confusion"] == json.loads((tmp / d / "blindtest.json").read_text())["confusion"]
+                   for d in ("bt_ray", "bt_ray_given"))
+        tasks = res["fleet"]["tasks"]
+        cpu = [tasks[k]["cpu_seconds"] for k in tasks]                # the serial run's order
+        by_cost = sorted(range(len(cpu)), key=lambda i: -tasks[list(tasks)[i]]["estimated_cost"])
+        _MEMO.update({
+            "blindtest_trials": {k: {"truth": r["result"]["truth"], "estimated_cost": round(r["estimated_cost"], 1),
+                                     "cpu_s": round(r["cpu_seconds"], 1), "s": round(r["seconds"], 1)}
+                                 for k, r in tasks.items()},
+            "blindtest_list_makespan_submission_order": sum(cpu) / _makespan(cpu, 2),
+            "blindtest_list_makespan_longest_first": sum(cpu) / _makespan([cpu[i] for i in by_cost], 2),
+            "blindtest_speedup_2w_submission_order": bt_serial / bt_ray_given,
+            "blindtest_ray_submission_order_s": bt_ray_given})
         ray.shutdown()
         _MEMO.update({
             "replay_fleet_speedup_2w": replay_serial / replay_ray,
@@ -147,7 +203,7 @@ def _run() -> None:
             "blindtest_speedup_2w": bt_serial / bt_ray,
             "blindtest_serial_s": bt_serial, "blindtest_ray_s": bt_ray,
             "blindtest_same_confusion": float(same),
-            "ray_overhead_s": ray_one_cmd - serial_one_cmd,
+            "ray_overhead_s": overhead, "replay_one_serial_cmd_s": serial_one_cmd, "replay_one_ray_cmd_s": ray_one_cmd,
             "ray_overhead_session_s": ray_one_session - serial_one,
             "ray_overhead_cluster_s": ray_one_joined_cmd - serial_one_cmd,
             "ray_start_s": ray_start,
@@ -159,13 +215,26 @@ def _run() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _makespan(durations, workers: int) -> float:
+    """When the last task ends, the tasks handed out in this order to whichever worker is free."""
+    free = [0.0] * workers
+    for d in durations:
+        i = free.index(min(free))
+        free[i] += d
+    return max(free)
+
+
 def _fig(name: str):
     return lambda: _measure()[name]
 
 
 BENCHMARKS = {k: _fig(k) for k in ("replay_fleet_speedup_2w", "replay_fleet_speedup_2w_cold_workers",
-                                   "blindtest_speedup_2w", "ray_overhead_s", "ray_overhead_cluster_s",
-                                   "ray_overhead_session_s", "ray_start_s", "worker_peak_rss_mb")}
+                                   "blindtest_speedup_2w", "blindtest_speedup_2w_submission_order",
+                                   "blindtest_list_makespan_submission_order", "blindtest_list_makespan_longest_first",
+                                   "ray_overhead_s", "ray_overhead_cluster_s",
+                                   "ray_overhead_session_s", "ray_start_s", "worker_peak_rss_mb",
+                                   "ray_breakdown_import_s", "ray_breakdown_start_s", "ray_breakdown_task_s",
+                                   "ray_breakdown_task_in_worker_s", "ray_breakdown_shutdown_s")}
 
 
 if __name__ == "__main__":
