@@ -156,9 +156,10 @@ def _report(doc: dict, outdir: Path, incomplete: dict | None = None) -> None:
 #: each effect injected alone (one trial each, seed 7, this package's trial code; measured with
 #: ``time.process_time`` in one process, so the machine's load does not enter). Only their ratios
 #: are used: they order a run's trials, the costliest first, so that two workers end together.
-TRIAL_CPU_S = {"none": 30.3, "geometry": 86.1, "backlash": 43.6, "friction": 43.2, "stiction": 40.5,
-               "damping": 40.4, "mass": 34.6, "spring": 32.5, "load_cell_drift": 28.0, "encoder_offset": 27.5,
-               "load_cell_offset": 26.1, "time_skew": 25.9, "load_cell_scale": 25.5}
+TRIAL_CPU_S = {"none": 30.3, "geometry": 86.1, "compliance": 47.9, "backlash": 43.6, "friction": 43.2,
+               "stiction": 40.5, "damping": 40.4, "damping_angle": 39.4, "mass": 34.6, "spring": 32.5,
+               "load_cell_drift": 28.0, "encoder_offset": 27.5, "load_cell_offset": 26.1, "time_skew": 25.9,
+               "load_cell_scale": 25.5, "encoder_scale": 25.4}
 
 
 def _protocol_s(pr) -> float:
