@@ -218,3 +218,16 @@ def test_a_trial_is_estimated_from_its_effects_and_its_protocols_before_it_runs(
     ratio = trial_cost([costliest], G.TRAIN, G.HOLDOUT) / trial_cost([costliest], *small)
     assert ratio > 1.0
     assert trial_cost([], G.TRAIN, G.HOLDOUT) / trial_cost([], *small) == pytest.approx(ratio)
+
+
+def test_the_early_start_reads_workers_trials_and_bags_from_the_command_line_and_skips_the_rest():
+    from vertex_suspension.tools.fleet import cli as F
+    argv = ["replay", str(BAGS / "impulse_00"), str(BAGS / "impulse_01"), "--out", str(BAGS), "--workers=3"]
+    assert F._option_int(argv, "--workers") == 3 and F._bags_named(argv) == 2      # --out is no bag
+    assert F._option_int(["blindtest", "--trials", "8", "--workers", "2"], "--trials") == 8
+    assert F._option_int(["blindtest", "--workers", "two"], "--workers") is None
+    # command lines that start nothing early (the command then starts its engine itself, if any)
+    for line in (["replay", "b", "--workers", "2", "--help"], ["replay", "b", "--workers", "2", "--ray", "auto"],
+                 ["replay", "b", "--workers", "0"], ["tune", "--workers", "2"], ["diagnose", "b", "--workers", "2"]):
+        F.start_early(line)
+        assert not F._EARLY, line
