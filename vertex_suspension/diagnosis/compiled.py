@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model import fast as F
-from ..model.dynamics import CornerModel
+from ..model.dynamics import CornerModel, add_mass_corrections
 from ..model.elements import ForceElement, Snapshot, nominal_elements
 
 Array = np.ndarray
@@ -146,13 +146,7 @@ class CompiledCorner(CornerModel):
         flat = np.ascontiguousarray(th).ravel()
         m, dm = np.empty(flat.size), np.empty(flat.size)
         _mass_kernel(flat, self.pv, m, dm)
-        m, dm = m.reshape(th.shape), dm.reshape(th.shape)
-        for e in self.extra:
-            corr = getattr(e, "mass_correction", None)
-            if corr is not None:
-                dm_e, ddm_e = corr(theta)
-                m, dm = m + dm_e, dm + ddm_e
-        return m, dm
+        return add_mass_corrections(self.extra, theta, m.reshape(th.shape), dm.reshape(th.shape))
 
     def acceleration(self, t: float, theta: Array, theta_dot: Array, d: Array, d_dot: Array,
                      tau_ext: Array | float = 0.0) -> Array:

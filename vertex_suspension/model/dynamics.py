@@ -42,6 +42,18 @@ def regime_number(pivot_moved: Array, crossover: Array, tension: Array) -> Array
     return np.where(pm, np.where(co, 1, 2), np.where(co, np.where(te, 3, 4), np.where(te, 5, 6)))
 
 
+def add_mass_corrections(elements, theta: Array, m: Array, dm: Array) -> tuple[Array, Array]:
+    """M and dM/dtheta with every element's ``mass_correction(theta)`` added: an extra element
+    that moves mass (a geometry or payload effect) reports its change of both (optional,
+    additive)."""
+    for e in elements:
+        corr = getattr(e, "mass_correction", None)
+        if corr is not None:
+            dm_e, ddm_e = corr(theta)
+            m, dm = m + dm_e, dm + ddm_e
+    return m, dm
+
+
 class CornerModel:
     """Sum of force elements plus the swingarm mass matrix.
 
@@ -105,14 +117,7 @@ class CornerModel:
              + self._m_sw * ((cx - wx) ** 2 + cy**2) + self._i_sw)
         dm = (-2.0 * self._m_s * wx * wy + 2.0 * self._m_us * wy * wx
               + self._m_sw * (2.0 * (cx - wx) * (wy - cy) + 2.0 * cy * cx))
-        # Optional (additive): an extra element that moves mass (a geometry or payload
-        # effect) reports its change of M and dM/dtheta with ``mass_correction(theta)``.
-        for e in self.elements:
-            corr = getattr(e, "mass_correction", None)
-            if corr is not None:
-                dm_e, ddm_e = corr(theta)
-                m, dm = m + dm_e, dm + ddm_e
-        return m, dm
+        return add_mass_corrections(self.elements, theta, m, dm)
 
     # -- forces and energy -----------------------------------------------------------------
     def generalized_force(self, k: Snapshot) -> Array:
