@@ -459,11 +459,7 @@ class CornerPipeline:
         s, est = self.settings, self.estimator
         if s.manoeuvre_tau_sigma <= 0.0 or (est.settings.use_velocity and r.v is not None):
             return False
-        raw = self._raw
-        i = len(raw) - 1
-        while i >= 0 and raw[i][0] != r.t:
-            i -= 1
-        nxt = list(raw)[i + 1:i + 1 + s.glitch_lookahead] if i >= 0 else []
+        nxt = self._lookahead(r.t)
         if len(nxt) < s.glitch_lookahead or s.glitch_lookahead < 1:
             return False
         t0, x0, P0 = before
@@ -471,7 +467,7 @@ class CornerPipeline:
         if prior is None and len(nxt) > 1:
             # a later sample out of the stream's cadence (the logger's spurious inserted sample, which
             # the glitch filter has not ruled on yet) may be left out
-            times = [a for a, _ in raw]
+            times = [a for a, _ in self._raw]
             step = float(np.median(np.diff(times))) if len(times) > 2 else 0.0
             prev = r.t
             for q, (tq, _) in enumerate(nxt):
@@ -508,6 +504,15 @@ class CornerPipeline:
         if self.encoder_log is not None:
             self.encoder_log.append((t, outcome))
 
+    def _lookahead(self, t: float) -> list:
+        """The (up to ``glitch_lookahead``) raw samples that arrived after the one stamped ``t``;
+        empty when that sample is no longer in the raw buffer."""
+        raw = self._raw
+        i = len(raw) - 1
+        while i >= 0 and raw[i][0] != t:
+            i -= 1
+        return list(raw)[i + 1:i + 1 + self.settings.glitch_lookahead] if i >= 0 else []
+
     def _agree(self, t: float, x: float) -> bool | None:
         """Whether the samples refused in a row, the sample (t, x) and the next
         ``glitch_lookahead`` raw ones agree with each other (see ``agree_min``): None where there
@@ -515,11 +520,7 @@ class CornerPipeline:
         s = self.settings
         if s.agree_min <= 0 or len(self._refused) + 1 < s.agree_min:
             return None
-        raw = self._raw
-        i = len(raw) - 1
-        while i >= 0 and raw[i][0] != t:
-            i -= 1
-        nxt = list(raw)[i + 1:i + 1 + s.glitch_lookahead] if i >= 0 else []
+        nxt = self._lookahead(t)
         if len(nxt) < s.glitch_lookahead:
             return None
         pts = self._refused[-(s.agree_min - 1):] + [(t, x)] + nxt
