@@ -39,6 +39,7 @@ from the model the estimator runs: this shows the handling of the shapes, not ac
 
     python benchmarks/bench_robustness.py              # all figures, JSON
     python benchmarks/bench_robustness.py --outliers   # the outlier figures only
+    python benchmarks/bench_robustness.py --outliers --seed 9   # the glitches drawn from another seed (5 by default)
 """
 from __future__ import annotations
 
@@ -184,27 +185,68 @@ def _cold_start():
 
 
 # -- outliers by shape ------------------------------------------------------------------------------
-def _outliers():
+SHAPES = ("held", "run2", "run3", "small", "wrap")
+
+
+def _corrupt_encoder(th: np.ndarray, ref: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
+    """Place the encoder's glitch shapes in ``th`` (in place), one every 25 samples from the 20th,
+    drawn from ``rng``; ``ref`` is what a perfect encoder reads. Returns the mask of the samples
+    whose error exceeds 3 noise sigma and the shape of each sample ("" where not corrupted)."""
+    from vertex_suspension.estimation.glitch import ENCODER_LSB
+
+    sig_enc = ENCODER_LSB / math.sqrt(12.0)
+    n = th.size
+    bad = np.zeros(n, bool)
+    shape = np.array([""] * n, object)
+    k = 20
+    while k < n - 30:
+        s = SHAPES[rng.integers(len(SHAPES))]
+        if s == "held":
+            idx = np.arange(k, k + 11)
+            th[idx] = th[k - 1]
+        elif s in ("run2", "run3"):
+            idx = np.arange(k, k + (2 if s == "run2" else 3))
+            th[idx] += rng.choice([-1, 1]) * np.radians(rng.uniform(0.25, 2.0))
+        elif s == "small":
+            idx = np.array([k])
+            th[idx] += rng.choice([-1, 1]) * np.radians(rng.uniform(0.1, 0.2))
+        else:
+            idx = np.array([k])
+            th[idx] += rng.choice([-1, 1]) * 2.0 * math.pi
+        th[idx] = np.round(th[idx] / ENCODER_LSB) * ENCODER_LSB
+        err = np.abs(th[idx] - ref[idx])
+        bad[idx] = err > 3.0 * sig_enc
+        shape[idx] = s
+        k += 25
+    return bad, shape
+
+
+def _scenarios(m):
+    from vertex_suspension.sim.synthetic import impulse_scenario, sweep_scenario
+
+    return {"sweep": [sweep_scenario(m, cycles=1.0, period=30.0)],
+            "impulse": [impulse_scenario(m, theta_deg=th, magnitude=mag, duration=0.12, t0=1.0, t_end=6.0)
+                        for th, mag in ((5.0, 5000.0), (15.0, 6000.0), (25.0, 4000.0))]}
+
+
+def _outliers(seed: int = 5):
     if "out" in _CACHE:
         return _CACHE["out"]
     from vertex_suspension.estimation import admission as A
     from dataclasses import replace as _replace
 
-    from vertex_suspension.estimation.glitch import ENCODER_LSB, make_channel_guard
+    from vertex_suspension.estimation.glitch import make_channel_guard
     from vertex_suspension.estimation.pipeline import encoder_rejected, run_recording
     from vertex_suspension.model import units as u
     from vertex_suspension.model.dynamics import CornerModel
     from vertex_suspension.model.params import load_config
-    from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record, sweep_scenario
+    from vertex_suspension.sim.synthetic import SensorModel, record
 
     cfg = load_config()
     m = CornerModel(cfg.corner("fr"))
     plaus = A.Plausibility(cfg.corner("fr"), A.AdmissionSettings())
-    scen = {"sweep": [sweep_scenario(m, cycles=1.0, period=30.0)],
-            "impulse": [impulse_scenario(m, theta_deg=th, magnitude=mag, duration=0.12, t0=1.0, t_end=6.0)
-                        for th, mag in ((5.0, 5000.0), (15.0, 6000.0), (25.0, 4000.0))]}
-    sig_enc = ENCODER_LSB / math.sqrt(12.0)
-    rng = np.random.default_rng(5)
+    scen = _scenarios(m)
+    rng = np.random.default_rng(seed)
     res: dict = {}
     for cond, scs in scen.items():
         tally: dict = {}
@@ -218,28 +260,7 @@ def _outliers():
             # before quantisation): the noise sigma is the quantisation's, about that
             assert np.array_equal(t, r.truth["t"])
             ref = (1.0 + sm.encoder_scale) * r.truth["theta"] + sm.encoder_offset
-            bad = np.zeros(n, bool)
-            shape = np.array([""] * n, object)
-            k = 20
-            while k < n - 30:
-                s = ["held", "run2", "run3", "small", "wrap"][rng.integers(5)]
-                if s == "held":
-                    idx = np.arange(k, k + 11)
-                    th[idx] = th[k - 1]
-                elif s in ("run2", "run3"):
-                    idx = np.arange(k, k + (2 if s == "run2" else 3))
-                    th[idx] += rng.choice([-1, 1]) * np.radians(rng.uniform(0.25, 2.0))
-                elif s == "small":
-                    idx = np.array([k])
-                    th[idx] += rng.choice([-1, 1]) * np.radians(rng.uniform(0.1, 0.2))
-                else:
-                    idx = np.array([k])
-                    th[idx] += rng.choice([-1, 1]) * 2.0 * math.pi
-                th[idx] = np.round(th[idx] / ENCODER_LSB) * ENCODER_LSB
-                err = np.abs(th[idx] - ref[idx])
-                bad[idx] = err > 3.0 * sig_enc
-                shape[idx] = s
-                k += 25
+            bad, shape = _corrupt_encoder(th, ref, rng)
             # the encoder: through the pipeline the node and the replay run (plausibility, glitch
             # filter, held-value gate, the corner filter's innovation gate), sample by sample
             _, pipe = run_recording(m, _replace(r, encoder_theta=th), plausibility=plaus, log=True)
@@ -248,7 +269,7 @@ def _outliers():
             a, b = tally.get("encoder_good_clean", (0, 0))
             tally["encoder_good_clean"] = (a + int(encoder_rejected(pipe0, t).sum()), b + n)
             corrupted = shape != ""
-            for s in ("held", "run2", "run3", "small", "wrap"):
+            for s in SHAPES:
                 sel = bad & (shape == s)
                 a, b = tally.get(s, (0, 0))
                 tally[s] = (a + int(flagged[sel].sum()), b + int(sel.sum()))
@@ -320,11 +341,12 @@ BENCHMARKS = {
 
 
 def main() -> int:
+    seed = int(sys.argv[sys.argv.index("--seed") + 1]) if "--seed" in sys.argv else 5
     if "--outliers" in sys.argv:
-        print(json.dumps(_outliers(), indent=2))
+        print(json.dumps(_outliers(seed), indent=2))
         return 0
     out = {k: f() for k, f in BENCHMARKS.items()}
-    out.update(_outliers())
+    out.update(_outliers(seed))
     if "--no-setup" in sys.argv:
         out["cold_start_no_setup_s"] = _cold(False)[0]
     print(json.dumps(out, indent=2))

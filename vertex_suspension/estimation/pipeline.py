@@ -86,8 +86,16 @@ class PipelineSettings:
     #: of the truth; this is that with room for the line's error. The filter's rate alone is too
     #: uncertain for a slow arm (its torque model lets the rate wander); ``held_fit`` quantised
     #: samples fix the slope to a few hundredths of a count per sample. 0: this witness off
-    held_trend: float = 1.0 * ENCODER_LSB      #: rad
+    held_trend: float = 0.6 * ENCODER_LSB      #: rad
+    #: ... where the drive, through the kinematics, has not moved the arm the line's way by more
+    #: than this over the run, the line must leave the value by this instead of ``held_trend`` (a
+    #: free arm, settling after an impulse, decelerates: a line through it overshoots)
+    held_trend_free: float = 1.0 * ENCODER_LSB  #: rad
     held_fit: int = 12
+    #: ... or, where fewer were used in a row when the value came (e.g. soon after an earlier
+    #: rejection) and the drive moves the arm the line's way, through those, from this many on
+    #: (the line's sigma grows with fewer)
+    held_fit_min: int = 8
     #: where the filter's prediction does not itself leave the value by ``held_trend``, the line
     #: alone decides only when the samples it was fitted to lie on it within this residual scale
     #: (a steady arm) and the prediction, within two of its sigmas, does not contradict it
@@ -155,6 +163,7 @@ class CornerPipeline:
         self._used: deque[tuple[float, float]] = deque(maxlen=max(self.settings.held_fit, 2))
         self._run_trend: tuple[float, float, float, float, float, int] | None = None   # the line then
         self._run_used: tuple = ()             # the samples it is fitted to (fitted when first needed)
+        self._driven_memo: tuple = (None, False)
         self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
         #: time of the newest sample each stream had accepted (past the checks and the glitch
         #: filter): staleness follows these, never a sample that was rejected
@@ -316,7 +325,8 @@ class CornerPipeline:
             # a new value: the filter's rate before it takes any repeat of it (a held value
             # ingested drags the filter's rate down with it)
             self._run_rate = self._rate_low()
-            self._run_used = tuple(self._used) if s.held_trend > 0.0 and self._used_run >= s.held_fit else ()
+            nfit = min(self._used_run, s.held_fit)
+            self._run_used = tuple(self._used)[-nfit:] if s.held_trend > 0.0 and nfit >= max(s.held_fit_min, 3) else ()
             self._run_trend = None
             f = est.ufilter
             self._run_state = (est.t, f.x.copy(), f.P.copy()) if est.initialised and est.t is not None else None
@@ -352,7 +362,13 @@ class CornerPipeline:
             tm, xm, slope, sxx, scale, n = tr
             line = xm + slope * (t_new - tm)
             sd = scale * math.sqrt(1.0 / n + (t_new - tm) ** 2 / sxx)
-            by_trend = abs(line - x) > s.held_trend + 2.0 * sd
+            dev = abs(line - x) - 2.0 * sd
+            # the smaller margin and the shorter line only where the drive moves the arm the line's
+            # way (a driven arm keeps moving; a free one, settling after an impulse, may stop or
+            # turn at any sample)
+            by_trend = dev > s.held_trend and (
+                (dev > max(s.held_trend_free, s.held_trend) and n >= s.held_fit)
+                or self._driven_run(raw[first][0], t_new, x, line - x))
         if not (by_rate or by_trend):
             return ""
         # and the filter as it was before the value came, predicted to the newest sample (its
@@ -368,24 +384,33 @@ class CornerPipeline:
         if by_rate:
             if abs(px - x) <= s.held_motion:
                 return ""
-        elif (px - x) * (line - x) <= 0.0:
-            return ""                        # the model and the line disagree on the direction
-        elif abs(px - x) <= s.held_motion:
-            # the model does not see the arm leave the value by so much (its torque model leaves
-            # a slow arm's rate loose): the line decides alone only where the data before the value
-            # lie on it to within the quantisation (a steady arm; a curving one, as after an
-            # impulse, is the model's to judge) and the drive, through the kinematics, has moved
-            # the arm the same way by more than ``held_trend`` over the run (a driven arm)
-            if scale > s.held_straight or not self._driven(raw[first][0], t_new, x, line - x):
+        elif (px - x) * (line - x) <= 0.0 or abs(px - x) <= s.held_motion:
+            # the model does not see the arm leave the value the line's way by so much (its torque
+            # model leaves a slow arm's rate loose; after a hold it took, its rate is off): the line
+            # decides alone only where the data before the value lie on it to within the
+            # quantisation (a steady arm; a curving one, as after an impulse, is the model's to
+            # judge), the drive, through the kinematics, has moved the arm the same way by more than
+            # ``held_trend`` over the run (a driven arm), and the model's prediction is within two
+            # of its sigmas of the line (no contradiction)
+            psd = math.sqrt(max(float(pred[1][0, 0]), 0.0))
+            if (scale > s.held_straight or abs(px - line) > 2.0 * psd
+                    or not self._driven_run(raw[first][0], t_new, x, line - x)):
                 return ""
         self._hold, self._hold_n = x, 1
         self.counts["encoder:held value found by " + ("the filter's rate" if by_rate else "the data's trend")] += 1
         return "rejected:held value"
 
+    def _driven_run(self, t0: float, t1: float, x: float, direction: float) -> bool:
+        """:meth:`_driven`, asked at most once per decision (the same arguments give the same answer)."""
+        key = (t0, t1, x, direction > 0.0)
+        if self._driven_memo[0] != key:
+            self._driven_memo = (key, self._driven(t0, t1, x, direction))
+        return self._driven_memo[1]
+
     def _driven(self, t0: float, t1: float, x: float, direction: float) -> bool:
         """The drive's input from t0 to t1, mapped to the swingarm angle through the kinematics
-        at x (the arm following the drive rigidly), moves it by more than ``held_trend`` in the
-        sign of ``direction``."""
+        at x (the arm following the drive rigidly), moves it by more than ``held_trend_free`` in
+        the sign of ``direction``."""
         act = self.estimator.actuator
         if not act.ready:
             return False
@@ -396,7 +421,7 @@ class CornerPipeline:
         if not dd or not math.isfinite(dd):
             return False
         moved = (act.at(t1)[0] - act.at(t0)[0]) / dd
-        return moved * direction > 0.0 and abs(moved) > self.settings.held_trend
+        return moved * direction > 0.0 and abs(moved) > max(self.settings.held_trend_free, self.settings.held_trend)
 
     def _trend(self, used) -> tuple[float, float, float, float, float, int] | None:
         """The straight line through ``used``, the last ``held_fit`` encoder samples used in a row
@@ -404,8 +429,8 @@ class CornerPipeline:
         sum of squared time deviations, residual scale (at least the quantisation's), count); None
         if there are fewer."""
         s = self.settings
-        n = s.held_fit
-        if s.held_trend <= 0.0 or len(used) < n:
+        n = len(used)
+        if s.held_trend <= 0.0 or n < max(min(s.held_fit_min, s.held_fit), 3):
             return None
         ts = [a for a, _ in used]
         for a, b in zip(ts, ts[1:]):
