@@ -114,7 +114,8 @@ def test_runs_small_spikes_and_wrap_are_all_caught(recordings, cond):
 
 def test_held_values_are_rejected_while_the_arm_moves(recordings):
     """SYNTHETIC. Values held for 0.11 s, every 0.25 s, while the arm cycles: the held samples
-    beyond 3 sigma are rejected (measured 99.2 %, good samples lost 0 %; before this change 96.7 %
+    beyond 3 sigma are rejected (measured 100 %, good samples lost 0 %; before the drive's witness
+    and the line judged at the sample's own time 100 % and 0.28 %; before the data's trend 96.7 %
     and 1.4 %). With the held-value gate off the filter follows the held values and then rejects
     the good samples after them (measured: recall 33 %, lost 48 %)."""
     recall, false, pipe = rates(recordings, "sweep", ["held"])
@@ -126,20 +127,43 @@ def test_held_values_are_rejected_while_the_arm_moves(recordings):
     assert recall["held"] > recall_off["held"] + 0.2 and false < false_off
 
 
-def test_held_values_on_a_slow_arm_need_the_data_trend(recordings):
+def test_held_values_on_a_slow_arm_need_the_drive_and_the_data_trend(recordings):
     """SYNTHETIC, the first 6 s of a slow sweep (the arm speeding up from rest, a fraction of a
-    count per sample): the filter's rate is too uncertain to call a value held there; the data's
-    own trend finds more (counted). Measured: recall 54 % with it, 34 % without; good samples lost
-    11.7 % and 15.6 % (the holds the gate misses are taken, and the filter then refuses the good
-    samples after them). The target (99 %, 0.5 %) is far from met on this stretch: the held-value
-    gate's known weakness, a regression guard with a margin."""
+    count per sample): the filter's rate is too uncertain to call a value held there; the drive's
+    motion through the kinematics and the data's own trend find them (counted). Measured: recall
+    97.1 % and good samples lost 0 % with both; without the drive's witness 85.9 % and 0.28 %;
+    without the trend 96.6 % and 0.56 %; with neither 34 % and 15.6 % (the holds the gate misses
+    are taken, and the filter then refuses the good samples after them). Before the drive's
+    witness: 54 % and 11.7 %."""
     recall, false, pipe = rates(recordings, "slow sweep", ["held"])
+    assert pipe.counts["encoder:held value found by the drive's motion"] > 0
     assert pipe.counts["encoder:held value found by the data's trend"] > 0
-    no_trend = replace(PipelineSettings(), held_trend=0.0)
-    recall_nt, false_nt, pipe_nt = rates(recordings, "slow sweep", ["held"], settings=no_trend)
-    assert pipe_nt.counts["encoder:held value found by the data's trend"] == 0
-    assert recall["held"] >= recall_nt["held"] + 0.1 and false < false_nt
-    assert recall["held"] >= 0.45 and false <= 0.15
+    assert recall["held"] >= 0.95 and false <= 0.005
+    no_drive = replace(PipelineSettings(), held_drive=0.0)
+    recall_nd, false_nd, pipe_nd = rates(recordings, "slow sweep", ["held"], settings=no_drive)
+    assert pipe_nd.counts["encoder:held value found by the drive's motion"] == 0
+    assert recall["held"] >= recall_nd["held"] + 0.05
+    neither = replace(PipelineSettings(), held_drive=0.0, held_trend=0.0)
+    recall_0, false_0, pipe_0 = rates(recordings, "slow sweep", ["held"], settings=neither)
+    assert pipe_0.counts["encoder:held value found by the data's trend"] == 0
+    assert recall["held"] >= recall_0["held"] + 0.3 and false < false_0
+
+
+def test_the_reading_before_a_hold_is_judged_at_its_own_time(recordings):
+    """SYNTHETIC, the slow sweep with held values: the genuine reading just before each hold (the
+    value the hold then repeats) is followed by repeats of itself, so a witness asked at the newest
+    sample would call it held already; judged at its own time (the drive's motion and the line to
+    that sample, within half a count of the truth) every one is used. Measured with the line asked
+    at the newest sample: 3 of the 22 rejected."""
+    m, plaus, sm, recs = recordings
+    r = recs["slow sweep"]
+    th, bad, shape = corrupt(r, sm, ["held"], 0)
+    _, pipe = run_recording(m, replace(r, encoder_theta=th), plausibility=plaus, log=True)
+    rej = encoder_rejected(pipe, r.encoder_t)
+    starts = np.flatnonzero((shape == "held") & (np.roll(shape, 1) != "held"))
+    assert starts.size >= 20
+    assert not rej[starts - 1].any()
+    assert pipe.counts["encoder:rejected:held value"] > 0
 
 
 def test_held_values_during_an_impulse(recordings):

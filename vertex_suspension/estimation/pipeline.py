@@ -7,7 +7,8 @@ is either used or counted as rejected with a reason (:attr:`counts`).
 
 Encoder outliers, in order: the streaming glitch filter (:mod:`.glitch`), whose flag the corner
 filter's prediction may overrule (``glitch_veto``); the held-value gate (:meth:`CornerPipeline._held`,
-``held_motion``, with the filter's rate or the data's own trend as witnesses, ``held_trend``); then
+``held_motion``, with the filter's rate, the data's own trend (``held_trend``) or the drive's motion
+through the kinematics (``held_drive``) as witnesses); then
 the corner filter's own innovation gate. A sample that gate refuses is taken after all when it and
 the next samples fit one torque step (:meth:`CornerPipeline._manoeuvre`: an impulse's onset is
 motion, not an outlier). The gate recovery is consistent (:meth:`CornerPipeline._agree`): where
@@ -103,6 +104,17 @@ class PipelineSettings:
     #: ... deciding no later than this many repeats into the run (the filter's and the data's
     #: witnesses both from before the value came)
     held_trend_within: int = 8
+    #: the held-value gate's third witness, the drive: a value repeated while the drive's input,
+    #: through the kinematics (the arm following the drive), has moved the arm by more than
+    #: ``held_drive`` from the value's first sample to this one, less ``held_drive_rel`` of that motion (the SEE's
+    #: compliance; measured on SYNTHETIC sweeps the drive's motion exceeds the arm's by up to 12 %),
+    #: and neither the data's line nor the filter's prediction contradicts it; deciding no later than
+    #: ``held_drive_within`` repeats into the run. A genuine reading is within half a count of the
+    #: truth. It assumes the arm follows the drive (a wheel blocked while the drive moves would be
+    #: taken for a held value, up to the lock-out guard). 0: off
+    held_drive: float = 1.05 * ENCODER_LSB     #: rad
+    held_drive_rel: float = 0.15
+    held_drive_within: int = 14
     #: the corner filter's veto of the glitch filter: a sample the glitch filter flags is used
     #: after all when the filter's prediction (state and covariance predicted to its time) has it
     #: within ``glitch_veto`` in normalised innovation squared and within ``glitch_veto_max`` of
@@ -297,7 +309,10 @@ class CornerPipeline:
         before it and every later one pushed so far (at least ``glitch_lookahead``) repeats it
         too, and, over the whole run of that value, both the corner filter's rate when the value
         first came (less two of its sigmas) times the run's span and the filter's prediction from
-        then to the newest sample leave the value by more than ``held_motion``. Guards: the
+        then to the newest sample leave the value by more than ``held_motion``; or the data's line
+        from before the value (``held_trend``) or the drive's motion through the kinematics
+        (``held_drive``) says this sample's own reading must have changed, and the filter does not
+        contradict it (see :class:`PipelineSettings`). Guards: the
         decision is taken no later than ``held_within`` repeats into the run (a value the data
         have held for long while the filter says the arm moves is the filter's error) and only
         after ``held_quiet`` samples in a row were used (a filter pulled by a glitch it took
@@ -347,29 +362,47 @@ class CornerPipeline:
         first = i - 1
         while first > 0 and raw[first - 1][1] == x:
             first -= 1
-        if i - first > max(s.held_within, s.held_trend_within if s.held_trend > 0.0 else 0):
+        rep = i - first
+        if rep > max(s.held_within, s.held_trend_within if s.held_trend > 0.0 else 0,
+                     s.held_drive_within if s.held_drive > 0.0 else 0):
             # the data have held this value for long and the filter says the arm moves: the
             # filter is wrong (pulled by something it took), not the data
             return ""
         t_new = raw[-1][0]
-        by_rate = i - first <= s.held_within and self._run_rate * (t_new - raw[first][0]) > s.held_motion
+        by_rate = rep <= s.held_within and self._run_rate * (t_new - raw[first][0]) > s.held_motion
         by_trend = False
         if not by_rate and self._run_trend is None and self._run_used:
             self._run_trend = self._trend(self._run_used)     # fitted once per run, when first needed
             self._run_used = ()
         tr = self._run_trend
+        if rep > max(s.held_within, s.held_trend_within if s.held_trend > 0.0 else 0):
+            tr = None                        # past the filter's and the line's windows: the drive's only
         if not by_rate and s.held_trend > 0.0 and tr is not None:
             tm, xm, slope, sxx, scale, n = tr
             line = xm + slope * (t_new - tm)
-            sd = scale * math.sqrt(1.0 / n + (t_new - tm) ** 2 / sxx)
-            dev = abs(line - x) - 2.0 * sd
+            # this sample's own reading must be off: the line at its time, not at the newest's
+            sd = scale * math.sqrt(1.0 / n + (t - tm) ** 2 / sxx)
+            dev = abs(xm + slope * (t - tm) - x) - 2.0 * sd
             # the smaller margin and the shorter line only where the drive moves the arm the line's
             # way (a driven arm keeps moving; a free one, settling after an impulse, may stop or
             # turn at any sample)
             by_trend = dev > s.held_trend and (
                 (dev > max(s.held_trend_free, s.held_trend) and n >= s.held_fit)
                 or self._driven_run(raw[first][0], t_new, x, line - x))
-        if not (by_rate or by_trend):
+        by_drive, drive = False, 0.0
+        if not (by_rate or by_trend) and s.held_drive > 0.0 and rep <= s.held_drive_within:
+            # the drive's witness: through the kinematics, the drive has moved the arm by more
+            # than ``held_drive`` (less ``held_drive_rel`` of it) from the value's first sample to
+            # this one (not to the newest: this sample's own reading must be off), so the reading
+            # (within half a count of the truth then) must have changed by now
+            moved = self._drive_motion(raw[first][0], t, x)
+            by_drive = abs(moved) / (1.0 + s.held_drive_rel) > s.held_drive
+            drive = self._drive_motion(raw[first][0], t_new, x) if by_drive else 0.0
+            if by_drive and tr is not None:
+                tm, xm, slope, sxx, scale, n = tr
+                line = xm + slope * (t_new - tm)
+                by_drive = (line - x) * drive > 0.0      # the data's line does not say otherwise
+        if not (by_rate or by_trend or by_drive):
             return ""
         # and the filter as it was before the value came, predicted to the newest sample (its
         # model knows a decelerating arm), has left the value by more than ``held_motion`` too
@@ -384,6 +417,11 @@ class CornerPipeline:
         if by_rate:
             if abs(px - x) <= s.held_motion:
                 return ""
+        elif by_drive:
+            # the model does not contradict the drive (its prediction within two of its sigmas of
+            # where the drive has moved the arm)
+            if abs(px - (x + drive)) > 2.0 * math.sqrt(max(float(pred[1][0, 0]), 0.0)):
+                return ""
         elif (px - x) * (line - x) <= 0.0 or abs(px - x) <= s.held_motion:
             # the model does not see the arm leave the value the line's way by so much (its torque
             # model leaves a slow arm's rate loose; after a hold it took, its rate is off): the line
@@ -397,7 +435,8 @@ class CornerPipeline:
                     or not self._driven_run(raw[first][0], t_new, x, line - x)):
                 return ""
         self._hold, self._hold_n = x, 1
-        self.counts["encoder:held value found by " + ("the filter's rate" if by_rate else "the data's trend")] += 1
+        self.counts["encoder:held value found by " + (
+            "the filter's rate" if by_rate else "the data's trend" if by_trend else "the drive's motion")] += 1
         return "rejected:held value"
 
     def _driven_run(self, t0: float, t1: float, x: float, direction: float) -> bool:
@@ -411,17 +450,24 @@ class CornerPipeline:
         """The drive's input from t0 to t1, mapped to the swingarm angle through the kinematics
         at x (the arm following the drive rigidly), moves it by more than ``held_trend_free`` in
         the sign of ``direction``."""
+        moved = self._drive_motion(t0, t1, x)
+        return moved * direction > 0.0 and abs(moved) > max(self.settings.held_trend_free, self.settings.held_trend)
+
+    def _drive_motion(self, t0: float, t1: float, x: float) -> float:
+        """The swingarm's motion from t0 to t1 [rad] that the drive's (lag-compensated) input
+        implies through the kinematics at x, the arm following the drive rigidly (0 without
+        actuator data)."""
         act = self.estimator.actuator
         if not act.ready:
-            return False
+            return 0.0
         h = 1e-4
         g = self.model.geometry
         dd = (float(np.asarray(g.actuator_length(x + h, 0.0)[0]))
               - float(np.asarray(g.actuator_length(x - h, 0.0)[0]))) / (2 * h)
         if not dd or not math.isfinite(dd):
-            return False
+            return 0.0
         moved = (act.at(t1)[0] - act.at(t0)[0]) / dd
-        return moved * direction > 0.0 and abs(moved) > max(self.settings.held_trend_free, self.settings.held_trend)
+        return moved if math.isfinite(moved) else 0.0
 
     def _trend(self, used) -> tuple[float, float, float, float, float, int] | None:
         """The straight line through ``used``, the last ``held_fit`` encoder samples used in a row
