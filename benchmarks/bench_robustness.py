@@ -321,6 +321,37 @@ def _outliers(seed: int = 5):
                 tally["load_cell_bad"] = (a + max(rej[1] - rej[0], 0), b + int(nb.sum()))
                 a, b = tally.get("load_cell_good", (0, 0))
                 tally["load_cell_good"] = (a + rej[0], b + int(x.size))
+            # held values on the actuator and the load cell: 0.11 s (11 samples) repeating the sample
+            # before, one every 25 samples (fixed places: the draws above are kept); a sample is bad
+            # when it is more than 3 noise sigma from what the sensor reads uncorrupted (the
+            # actuator: the clean recorded length, sigma its resolution / sqrt 12; the load cell: the
+            # true SEE force, sigma its noise)
+            sm0 = SensorModel()
+            x = r.actuator_d.copy()
+            for k in range(17, x.size - 30, 25):
+                x[k:k + 11] = x[k - 1]
+            nb = np.abs(x - r.actuator_d) > 3.0 * sm0.actuator_resolution / math.sqrt(12.0)
+            held = x != r.actuator_d
+            g = make_channel_guard("actuator")
+            rej = np.array([not g.accept(float(a_), float(b_)) for a_, b_ in zip(r.actuator_t, x)])
+            a, b = tally.get("actuator_held", (0, 0))
+            tally["actuator_held"] = (a + int(rej[nb].sum()), b + int(nb.sum()))
+            a, b = tally.get("actuator_good_with_held", (0, 0))
+            tally["actuator_good_with_held"] = (a + int(rej[~held].sum()), b + int((~held).sum()))
+            if r.load_cell_force is not None:
+                x = r.load_cell_force.copy()
+                for k in range(17, x.size - 30, 25):
+                    x[k:k + 11] = x[k - 1]
+                truth = np.interp(r.load_cell_t, r.truth["t"], r.truth["see_force"])
+                nb = np.abs(x - truth) > 3.0 * sm0.load_cell_noise
+                held = x != r.load_cell_force
+                _, pipe = run_recording(m, _replace(r, load_cell_force=x), log=True)
+                used = {tt for tt, o in pipe.load_cell_log if o == "used"}
+                rej = np.array([float(tt) not in used for tt in r.load_cell_t])
+                a, b = tally.get("load_cell_held", (0, 0))
+                tally["load_cell_held"] = (a + int(rej[nb].sum()), b + int(nb.sum()))
+                a, b = tally.get("load_cell_good_with_held", (0, 0))
+                tally["load_cell_good_with_held"] = (a + int(rej[~held].sum()), b + int((~held).sum()))
         for key, (a, b) in tally.items():
             res[f"outlier_{'false_rejection' if '_good' in key else 'recall'}_{key}_{cond}"] = \
                 round(a / b, 4) if b else None

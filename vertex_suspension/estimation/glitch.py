@@ -602,14 +602,38 @@ class CausalOutlierGate:
     in a row agree with each other (within the same threshold), the channel re-bases on them and
     goes on (those samples stay rejected; the next ones are accepted).
 
+    Held values (``held`` > 0): a value repeated exactly is compared with the straight line
+    through the last ``held_fit`` samples accepted before the value came, at the repeat's own
+    time; it is rejected (:attr:`n_held`, :attr:`last_held`) when it is off that line by more than
+    ``held`` plus two of the line's sigmas (its residual scale, at least ``resolution`` / sqrt 12):
+    a genuine quantised reading is within half a step of the truth. Once one repeat is rejected the
+    next ones are too, up to ``held_max`` in a row (then the value is taken as real, counted in
+    :attr:`n_held_freed`). Held samples never re-base the gate (a held value agrees with itself).
+
     Adds no delay: the caller uses or drops each sample at once. Counts in :attr:`n_rejected`.
     """
 
-    def __init__(self, floor: float, k: float = 6.0, history: int = 50, confirm: int = 4, max_gap: float = 0.06):
+    def __init__(self, floor: float, k: float = 6.0, history: int = 50, confirm: int = 4, max_gap: float = 0.06,
+                 held: float = 0.0, resolution: float = 0.0, held_fit: int = 8, held_max: int = 15,
+                 held_span: float = 0.3):
         self.floor = float(floor)
         self.k = float(k)
         self.confirm = int(confirm)
         self.max_gap = float(max_gap)
+        self.held = float(held)
+        self.resolution = float(resolution)
+        self.held_fit = max(int(held_fit), 3)
+        self.held_max = int(held_max)
+        self.held_span = float(held_span)
+        self._hist: Deque[tuple[float, float]] = deque(maxlen=self.held_fit)   # accepted, for the held test
+        self._last_x: float | None = None     # the previous sample's value
+        self._pre: tuple = ()                 # _hist when the current value came
+        self._held_n = 0                      # repeats rejected as held in a row
+        self._free = False                    # the lock-out guard let the current value through
+        self._t_first = 0.0                   # when the current value came
+        self.n_held = 0
+        self.n_held_freed = 0
+        self.last_held = False                #: the last sample was rejected as a held value
         self._acc: Deque[tuple[float, float]] = deque(maxlen=3)
         self._resid: Deque[float] = deque(maxlen=history)
         self._run: list[tuple[float, float]] = []
@@ -650,18 +674,70 @@ class CausalOutlierGate:
         slope = sum((u - mu) * (s[1] - mx) for u, s in zip(us, acc)) / suu
         return float(mx + slope * (t - t_last - mu))
 
+    def _is_held(self, t: float, x: float) -> bool:
+        """The held-value test (see the class): True when (t, x) is a held repeat."""
+        if self.held <= 0.0:
+            return False
+        if x != self._last_x:
+            self._last_x, self._pre, self._held_n, self._free = x, tuple(self._hist), 0, False
+            self._t_first = t
+            return False
+        if self._free:
+            return False
+        if self._held_n > 0:
+            if self._held_n >= self.held_max:
+                self._free = True
+                self.n_held_freed += 1
+                return False
+            self._held_n += 1
+            return True
+        pre = self._pre
+        n = len(pre)
+        if n < self.held_fit or t - pre[-1][0] > self.held_span:
+            return False
+        ts = [a for a, _ in pre]
+        for a, b in zip(ts, ts[1:]):
+            if b - a > self.max_gap:
+                return False
+        xs = [b for _, b in pre]
+        tm = sum(ts) / n
+        xm = sum(xs) / n
+        sxx = sum((a - tm) ** 2 for a in ts)
+        if sxx <= 0.0:
+            return False
+        slope = sum((a - tm) * (b - xm) for a, b in zip(ts, xs)) / sxx
+        ssr = sum((b - xm - slope * (a - tm)) ** 2 for a, b in zip(ts, xs))
+        scale = max(math.sqrt(ssr / max(n - 2, 1)), self.resolution / math.sqrt(12.0))
+        sd = scale * math.sqrt(1.0 / n + (t - tm) ** 2 / sxx)
+        if abs(xm + slope * (t - tm) - x) - 2.0 * sd <= self.held:
+            return False
+        # a held value starts on the line and leaves it; a new level (a step) starts off it
+        t0 = self._t_first
+        sd0 = scale * math.sqrt(1.0 / n + (t0 - tm) ** 2 / sxx)
+        if abs(xm + slope * (t0 - tm) - x) - 2.0 * sd0 > self.held:
+            return False
+        self._held_n = 1
+        return True
+
     def accept(self, t: float, x: float) -> bool:
-        """True: use the sample; False: an outlier (counted)."""
+        """True: use the sample; False: an outlier or a held value (counted)."""
+        self.last_held = self._is_held(t, x)
+        if self.last_held:
+            self.n_rejected += 1
+            self.n_held += 1
+            return False
         pred = self._predict(t)
         if pred is None:
             self._acc.clear()
             self._acc.append((t, x))
+            self._hist.append((t, x))
             self._run.clear()
             return True
         r = x - pred
         thr = self.threshold()
         if abs(r) <= thr:
             self._acc.append((t, x))
+            self._hist.append((t, x))
             res, srt = self._resid, self._sorted
             if res.maxlen:
                 if len(res) == res.maxlen:
@@ -680,6 +756,8 @@ class CausalOutlierGate:
             # a new level, not an outlier: re-base on the run
             self._acc.clear()
             self._acc.extend(run[-3:])
+            self._hist.clear()
+            self._hist.extend(run)
             run.clear()
             self.n_rebased += 1
         return False
@@ -719,11 +797,18 @@ class StuckDetector:
 
 #: per channel: (outlier floor [SI], stuck after [s]) of :func:`make_channel_guard`
 CHANNEL_DEFAULTS = {"actuator": (0.02 * 0.0254, 2.0), "load_cell": (4.0 * 13.3447, 0.1)}
+#: per channel: the reading's resolution [SI] for the held-value test of :class:`CausalOutlierGate`
+#: (the drive's reported length is quantised to 0.001 in); a channel not listed has it off
+CHANNEL_RESOLUTION = {"actuator": 0.001 * 0.0254}
 
 
 def make_channel_guard(channel: str, **kw) -> CausalOutlierGate:
-    """The outlier gate of the actuator or load-cell channel (floors in ``CHANNEL_DEFAULTS``)."""
+    """The outlier gate of the actuator or load-cell channel (floors in ``CHANNEL_DEFAULTS``; the
+    held-value test, one resolution step, where ``CHANNEL_RESOLUTION`` has the channel)."""
     floor = kw.pop("floor", CHANNEL_DEFAULTS[channel][0])
+    res = CHANNEL_RESOLUTION.get(channel, 0.0)
+    kw.setdefault("resolution", res)
+    kw.setdefault("held", res)
     return CausalOutlierGate(floor, **kw)
 
 

@@ -135,6 +135,11 @@ class PipelineSettings:
     #: its gate recovery waits, up to its bounded lock-out (``EstimatorSettings.recover_lockout``).
     #: 0: off (the recovery as before: the 4th refused sample)
     agree_min: int = 4
+    #: a load-cell value that repeats the previous one bit for bit is a held value and is rejected
+    #: (``load_cell:rejected:held value``): the cell's noise (3 lbf) is far above the resolution
+    #: of its reading, so a genuine reading does not repeat a float (the stuck report,
+    #: ``/diagnostics``, says the same after 0.1 s). False: off (a coarsely quantised cell)
+    load_cell_repeat_held: bool = True
     agree_tol: float = 1.0 * ENCODER_LSB           #: rad
     agree_rel: float = 0.01
 
@@ -152,6 +157,8 @@ class CornerPipeline:
         #: the rejection reason, as in :attr:`counts`), in the order the samples are ruled on
         #: (the glitch filter's lookahead delays the ruling); for measuring recall per sample
         self.encoder_log: list[tuple[float, str]] | None = None
+        #: the same for the load-cell samples the filter ruled on (``run_recording(..., log=True)``)
+        self.load_cell_log: list[tuple[float, str]] | None = None
         self._why = ""
         self._new()
 
@@ -177,6 +184,7 @@ class CornerPipeline:
         self._run_used: tuple = ()             # the samples it is fitted to (fitted when first needed)
         self._driven_memo: tuple = (None, False)
         self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
+        self._lc_last: float | None = None       # the previous load-cell value (held-value test)
         #: time of the newest sample each stream had accepted (past the checks and the glitch
         #: filter): staleness follows these, never a sample that was rejected
         self.accepted_t: dict[str, float | None] = {"encoder": None, "actuator": None, "load_cell": None}
@@ -219,8 +227,9 @@ class CornerPipeline:
 
     def push_actuator(self, t: float, d: float, v: float | None = None) -> None:
         if self._check("actuator", t, d, v):
-            if not self.guards["actuator"].accept(t, d):
-                self.counts["actuator:rejected:outlier"] += 1
+            g = self.guards["actuator"]
+            if not g.accept(t, d):
+                self.counts["actuator:rejected:held value" if g.last_held else "actuator:rejected:outlier"] += 1
                 return
             self.stuck["encoder"].push_actuator(t, d)
             self.estimator.add_actuator(t, d, v)
@@ -233,6 +242,12 @@ class CornerPipeline:
             return
         if self._check("load_cell", t, force):
             self.stuck["load_cell"].push(t, force)
+            repeat, self._lc_last = force == self._lc_last, force
+            if repeat and self.settings.load_cell_repeat_held:
+                self.counts["load_cell:rejected:held value"] += 1
+                if self.load_cell_log is not None:
+                    self.load_cell_log.append((t, "rejected:held value"))
+                return
             heapq.heappush(self._queue, (t, self._seq, force))
             self._seq += 1
 
@@ -259,13 +274,18 @@ class CornerPipeline:
         t, _, f = item
         if t < (self.estimator.t if self.estimator.t is not None else -np.inf):
             self.counts["load_cell:rejected:older than the filter"] += 1
+            if self.load_cell_log is not None:
+                self.load_cell_log.append((t, "rejected:older than the filter"))
             return
         used = self.estimator.add_load_cell(t, f)
         if used:                 # staleness follows the samples the filter took, not the rest
             self.accepted_t["load_cell"] = t
         if self.monitor is not None:
             self.monitor.observe(self.estimator, "load_cell", t, used)
-        self.counts["load_cell:used" if used else "load_cell:rejected:gate or not ready"] += 1
+        outcome = "used" if used else "rejected:gate or not ready"
+        self.counts[f"load_cell:{outcome}"] += 1
+        if self.load_cell_log is not None:
+            self.load_cell_log.append((t, outcome))
 
     def still(self, t: float) -> bool:
         """The data say the corner is at rest at t (see :class:`PipelineSettings`): the accepted
@@ -699,10 +719,12 @@ def run_recording(model: CornerModel, rec, settings: PipelineSettings | None = N
 
     ``plausibility``: an :class:`~.admission.Plausibility` the encoder samples meet first, as the
     vehicle estimator's are (rejected ones are logged as ``rejected:<reason>``); ``log``: keep
-    every encoder sample's outcome in ``pipe.encoder_log`` (see :func:`encoder_rejected`)."""
+    every encoder sample's outcome in ``pipe.encoder_log`` (see :func:`encoder_rejected`) and every
+    load-cell sample's the filter ruled on in ``pipe.load_cell_log``."""
     pipe = CornerPipeline(model, settings, backend)
     if log:
         pipe.encoder_log = []
+        pipe.load_cell_log = []
     out: list[CornerEstimate] = []
     for t, kind, i in recording_events(rec):
         if kind == ACTUATOR:
