@@ -37,6 +37,10 @@
     glitch_k: 6.0
     # encoder held-value gate: a repeated value is held when the filter says the arm moved more than this over the repeats (0: off) [rad] (0.0 .. 0.1)
     held_motion: 0.0011504855909142309
+    # encoder held-value gate, the drive's witness: a repeated value is held when the drive, through the kinematics, moved the arm more than this (less 15 %) since the value came (0: off) [rad] (0.0 .. 0.1)
+    held_drive: 0.0008053399136399616
+    # a load-cell value repeating the previous one bit for bit is rejected as held (false: off, for a coarsely quantised cell) [-]
+    load_cell_repeat_held: true
     # a glitch-flagged encoder sample is used when within this normalised innovation squared of the filter's prediction (and 3 counts; 0: off) [-] (0.0 .. 100.0)
     glitch_veto: 9.0
     # encoder noise beyond 13-bit quantisation [rad] (0.0 .. 0.1)

@@ -65,6 +65,11 @@ PARAMETERS: tuple[Param, ...] = (
     Param("glitch_k", 6.0, "-", "spurious-sample threshold in robust standard deviations", 1.0, 100.0),
     Param("held_motion", float(1.5 * 2.0 * np.pi / 2**13), "rad", "encoder held-value gate: a repeated value is "
           "held when the filter says the arm moved more than this over the repeats (0: off)", 0.0, 0.1),
+    Param("held_drive", float(1.05 * 2.0 * np.pi / 2**13), "rad", "encoder held-value gate, the drive's witness: a "
+          "repeated value is held when the drive, through the kinematics, moved the arm more than this (less 15 %) "
+          "since the value came (0: off)", 0.0, 0.1),
+    Param("load_cell_repeat_held", True, "-", "a load-cell value repeating the previous one bit for bit is rejected as "
+          "held (false: off, for a coarsely quantised cell)"),
     Param("glitch_veto", 9.0, "-", "a glitch-flagged encoder sample is used when within this normalised innovation "
           "squared of the filter's prediction (and 3 counts; 0: off)", 0.0, 100.0),
     Param("encoder_extra_sigma", 0.0, "rad", "encoder noise beyond 13-bit quantisation", 0.0, 0.1),
@@ -179,6 +184,7 @@ def build(values: Mapping[str, Any]):
     from ..estimation.monitor import MonitorSettings
     pipe = replace(PipelineSettings(), estimator=est, glitch_k=float(v["glitch_k"]),
                    held_motion=float(v["held_motion"]), glitch_veto=float(v["glitch_veto"]),
+                   held_drive=float(v["held_drive"]), load_cell_repeat_held=bool(v["load_cell_repeat_held"]),
                    monitor=MonitorSettings() if v["model_monitor"] else None,
                    rest_prior_s=float(v["rest_prior_s"]))
     margins = replace(MarginSettings(), strap_tension_rating=float(v["strap_tension_rating"]),
