@@ -169,9 +169,11 @@ def test_the_reading_before_a_hold_is_judged_at_its_own_time(recordings):
 def test_held_values_during_an_impulse(recordings):
     """SYNTHETIC. The same held values on the impulse recording: while the arm swings fast they
     are found; a hold that begins at rest just before the onset, or while the arm settles slowly
-    and the filter's model disagrees with the data's trend, is not (the two witnesses come from
-    before the value). Measured: recall 85.5 %, good samples lost 2.5 % (some genuine repeats
-    of a count just before a hold of that same value, and a few after a hold the filter took).
+    and the filter's model disagrees with the data's trend, is not (the witnesses come from
+    before the value, and the drive, the third one, stands still). Measured: recall 85.5 %, good
+    samples lost 2.5 % (two genuine repeats of a count just before a hold of that same value, which
+    the filter's rate calls held, three after the hold at the onset and a few after a hold the
+    filter took); unchanged by the drive's witness.
     The target (99 %, 0.5 %) is not met here: a regression guard with a margin."""
     recall, false, pipe = rates(recordings, "impulse", ["held"])
     assert recall["held"] >= 0.8
