@@ -19,7 +19,10 @@ process start to the first valid output of a replay of ``bags/impulse_00``.
 ``outlier_*``: SYNTHETIC sweeps and impulses of the corner model with glitch shapes the
 generator does not make (held values for 0.11 s, runs of 2 and 3 bad samples, small spikes of
 0.1-0.2 deg, wrap-around by 2 pi on the encoder; spikes of 0.25 in on the actuator and of 150-300
-lbf on the load cell, single or runs of 2-3): recall over the bad samples whose error exceeds
+lbf on the load cell, single or runs of 2-3; ``*_held``: values held for 0.11 s on the actuator and
+the load cell, one every 25 samples, bad where more than 3 noise sigma from the uncorrupted report
+(the actuator: its resolution / sqrt 12) or the true force (the load cell: its noise), the load
+cell's outcome per sample from ``pipe.load_cell_log``): recall over the bad samples whose error exceeds
 3 noise sigma, and the share of good samples rejected. The encoder's noise sigma is its
 quantisation (LSB / sqrt 12) and a sample's error is taken against what a perfect encoder reads
 (the truth before quantisation); good samples are those not corrupted. Encoder samples go through
