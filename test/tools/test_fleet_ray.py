@@ -33,7 +33,7 @@ from vertex_suspension.model.params import load_config  # noqa: E402
 from vertex_suspension.ros.replay import cmd_replay  # noqa: E402
 from vertex_suspension.tools.design.cli import cmd_design  # noqa: E402
 from vertex_suspension.tools.fleet.jobs import blindtest_fleet, cmd_replay_fleet  # noqa: E402
-from vertex_suspension.tools.fleet.runner import LOCAL_SYSTEM_CONFIG, RayExecutor  # noqa: E402
+from vertex_suspension.tools.fleet.runner import AGENT_NICENESS, LOCAL_SYSTEM_CONFIG, RayExecutor  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 BAGS = ROOT / "bags"
@@ -255,9 +255,13 @@ ex = RayExecutor(workers=2, tasks=1, preload=["vertex_suspension.ros.replay"], b
 try:
     doc = run_tasks([Task("probe", probe)], ex, sys.argv[1], "probe", progress=False)
     head = sorted(ray._private.worker._global_node.all_processes)
+    agents = {}
+    for pid in ex.reniced:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            agents[f.read().split(b"\0")[0].decode()] = os.getpriority(os.PRIO_PROCESS, pid)
 finally:
     ex.close()
-print(json.dumps({"doc": doc, "head": head, "after_close": ray.is_initialized()}))
+print(json.dumps({"doc": doc, "head": head, "agents": agents, "after_close": ray.is_initialized()}))
 '''
 
 
@@ -276,7 +280,12 @@ def test_a_commands_own_local_ray_is_lean_sized_to_its_tasks_and_runs_at_the_com
     assert doc["engine"]["requested_workers"] == 2 and doc["engine"]["ray_start_s"] > 0
     # the worker imported the task's modules as it started, and runs at this process's priority
     assert doc["tasks"]["probe"]["result"] == {"nice": os.nice(0), "preloaded": True}
-    # the head without the autoscaler's monitor and the log monitor; the session stopped
+    # the head without the autoscaler's monitor, the log monitor and the API server (the
+    # dashboard process); the session stopped
     assert "gcs_server" in out["head"] and "raylet" in out["head"]
     assert "monitor" not in out["head"] and "log_monitor" not in out["head"]
+    assert "dashboard" not in out["head"]
+    # the node's agents (started by the raylet) at a low priority, the workers not
+    assert set(out["agents"]) <= {"ray::DashboardAgent", "ray::RuntimeEnvAgent"} and out["agents"]
+    assert all(n == AGENT_NICENESS for n in out["agents"].values())
     assert out["after_close"] is False

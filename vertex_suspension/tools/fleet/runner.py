@@ -191,6 +191,12 @@ def numba_cache_dir() -> str | None:
 #: output to the driver, which these sessions turn off: ``log_to_driver=False``)
 LEAN_HEAD = {"no_monitor": True, "include_log_monitor": False}
 
+#: niceness given to the node's agents (the dashboard agent: metrics; the runtime-environment
+#: agent: per-task environments) of a command's own local session once it is up: they import
+#: for about a second of CPU while the first task's worker imports and runs, and nothing of a
+#: local session waits for them; the workers keep the command's priority
+AGENT_NICENESS = 15
+
 #: Ray settings of a command's own local session: the workers run at the command's priority
 #: (Ray lowers its workers' by nice 15 by default: on a machine shared with other work they then
 #: get a small share of the CPU while the serial command would get a full one)
@@ -219,6 +225,65 @@ def _lean_params():
     return parameter, LeanRayParams
 
 
+def _skip_api_server():
+    """``ray.init`` starts its head node's API server (``dashboard.py``, in its minimal mode
+    when ``include_dashboard=False``: the job-submission and state APIs) and waits until it has
+    registered (half a second of CPU, on the start's critical path). A command's own session
+    uses neither API; the replacement of ``Node.start_api_server`` used for the duration of one
+    ``ray.init`` call leaves the server out, as Ray does itself when the server fails to start
+    (no web URL). ``(None, None)`` when this Ray has no such method (the server starts then)."""
+    try:
+        from ray._private import node
+        orig = node.Node.start_api_server
+    except (ImportError, AttributeError):       # pragma: no cover - another Ray layout
+        return None, None
+
+    def start_api_server(self, *, include_dashboard=None, raise_on_failure=False):
+        if include_dashboard:
+            return orig(self, include_dashboard=include_dashboard, raise_on_failure=raise_on_failure)
+        self._webui_url = None
+        return None
+
+    return node.Node, start_api_server
+
+
+#: how the agents' command lines read (their process titles, or their scripts before they set
+#: them); a worker's arguments name the agents' ports, not these
+_AGENT_MARKS = ("ray::DashboardAgent", "ray::RuntimeEnvAgent", os.path.join("dashboard", "agent.py"),
+                os.path.join("runtime_env", "agent", "main.py"))
+
+
+def _renice_agents(niceness: int) -> list[int]:
+    """Raise the niceness of the agents the local raylet started (its child processes that are
+    not workers) to ``niceness``; best effort (Linux ``/proc``; an agent not yet started is left
+    as it is). Returns the process ids changed."""
+    try:
+        import ray
+        raylet = ray._private.worker._global_node.all_processes["raylet"][0].process.pid
+    except Exception:  # noqa: BLE001 - another Ray layout, or not a local session
+        return []
+    changed = []
+    with contextlib.suppress(OSError):
+        for d in os.listdir("/proc"):
+            if not d.isdigit():
+                continue
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    stat = f.read()
+                with open(f"/proc/{d}/cmdline", "rb") as f:
+                    cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+                if int(stat[stat.rindex(")") + 2:].split()[1]) != raylet:
+                    continue
+                if any(m in cmd for m in _AGENT_MARKS):
+                    pid = int(d)
+                    if os.getpriority(os.PRIO_PROCESS, pid) < niceness:
+                        os.setpriority(os.PRIO_PROCESS, pid, niceness)
+                    changed.append(pid)
+            except (OSError, ValueError, IndexError):
+                continue
+    return changed
+
+
 class _QuietThreadStart(logging.Filter):
     """``ray.init`` off the main thread warns that it set no SIGTERM handler; the executor sets
     the same handler on the main thread itself."""
@@ -235,7 +300,8 @@ class RayExecutor:
     the others; ``auto`` finds the local one). A Ray session already started in this process
     (``ray.is_initialized()``) is used as it is and left running.
 
-    A local session is started lean (:data:`LEAN_HEAD`, usage statistics off unless
+    A local session is started lean (:data:`LEAN_HEAD`, no API server: :func:`_skip_api_server`,
+    its two agents at :data:`AGENT_NICENESS` once it is up, usage statistics off unless
     ``RAY_USAGE_STATS_ENABLED`` says otherwise), with no more CPUs than there are tasks
     (``tasks``, when known: each CPU is a worker process Ray starts and imports at once), and
     its workers import ``preload`` (the tasks' modules) as they start, before they take work.
@@ -273,6 +339,7 @@ class RayExecutor:
         self._up = threading.Event()
         self._down = threading.Event()
         self.start_s: float | None = None
+        self.reniced: list[int] = []
         if ray.is_initialized():
             self._connected()
             return
@@ -314,13 +381,20 @@ class RayExecutor:
                 if preload:
                     opts["_system_config"]["preload_python_modules"] = list(preload)
                 module, lean = _lean_params()
+                node_cls, no_api = _skip_api_server()
+                orig_api = node_cls.start_api_server if node_cls is not None else None
                 if lean is not None:
                     module.RayParams = lean
+                if node_cls is not None:
+                    node_cls.start_api_server = no_api
                 try:
                     ray.init(num_cpus=cpus, **opts)
                 finally:
                     if lean is not None:
                         module.RayParams = lean.__mro__[1]
+                    if node_cls is not None:
+                        node_cls.start_api_server = orig_api
+                self.reniced = _renice_agents(AGENT_NICENESS)
         except BaseException as exc:  # noqa: BLE001 - raised where the session is first used
             self.started = False
             self._error = exc
