@@ -322,3 +322,37 @@ def test_compiled_force_laws_equal_the_elements(config, corner, rng):
     np.testing.assert_allclose(got_m, ref_m, rtol=1e-10, atol=1e-9)
     assert (go_x > p.go.crossover_deflection).any() and (go_x < p.go.crossover_deflection).any()
     assert (delta > 0).any() and (delta < 0).any()
+
+
+@pytest.mark.parametrize("corner", ["fr", "fl"])
+def test_the_lever_angle_is_left_out_only_where_the_force_laws_do_not_need_it(config, corner, rng):
+    """The dynamics kernel's snapshot (``exact_phi=False``) leaves the atan2 out where the slope
+    test shows the lever short of phi_max: there, and only there, phi is -inf, every other entry
+    and the generalized force are the exact snapshot's bit for bit, including states within
+    1e-12..1e-6 (relative) of phi_max on either side."""
+    for p in _variants(config.corner(corner)):
+        model = CornerModel(p)
+        pv = fast.pack(p)
+        phi_max = p.sea.phi_max
+        n = 300
+        near = phi_max * (1.0 + rng.choice([-1.0, 1.0], 60) * 10.0 ** rng.uniform(-12, -6, 60))
+        phi = np.concatenate([rng.uniform(-0.06, phi_max + 0.1, n - 60), near])
+        theta = rng.uniform(*p.rover.swingarm_range, n)
+        d = model.geometry.actuator_length(theta, phi)[0]
+        om, dd, tau = rng.uniform(-3.0, 3.0, n), rng.uniform(-0.15, 0.15, n), rng.uniform(-4000.0, 4000.0, n)
+        skipped = 0
+        for i in range(n):
+            exact = fast._kinematics_of(theta[i], om[i], d[i], dd[i], pv, True)
+            lean = fast._kinematics_of(theta[i], om[i], d[i], dd[i], pv, False)
+            assert exact == fast._kinematics(theta[i], om[i], d[i], dd[i], pv)
+            if lean[8] == -np.inf:
+                skipped += 1
+                assert exact[8] < phi_max
+            else:
+                assert lean[8] == exact[8]
+            assert lean[:8] == exact[:8] and lean[9:] == exact[9:]
+            assert (fast._forces(theta[i], om[i], tau[i], lean, pv)
+                    == fast._forces(theta[i], om[i], tau[i], exact, pv))
+        assert skipped > n // 2              # the common case is the cheap one
+        assert fast.tan_phi_cut(phi_max) == pytest.approx(np.tan(phi_max), rel=2e-9)
+    assert fast.tan_phi_cut(0.0) == 0.0 and fast.tan_phi_cut(1.6) == 0.0

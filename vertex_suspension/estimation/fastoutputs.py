@@ -31,8 +31,9 @@ N_MARGIN = 5
 
 @fast._jit()
 def _point(theta, theta_dot, d, d_dot, tau, pv, rating, strap, theta_lo, out, i):
+    kin = fast._kinematics(theta, theta_dot, d, d_dot, pv)
     (wx, wy, cx, cy, s, go_dl, go_v, go_x, phi, phi_dot, phi_theta, d_theta, delta, delta_theta,
-     delta_dot, reachable) = fast._kinematics(theta, theta_dot, d, d_dot, pv)
+     delta_dot, reachable) = kin
 
     # GO spring force (compression positive); member (SEE spring or load cell) and its
     # generalized force; SEE damping: the dynamics kernel's laws
@@ -40,8 +41,9 @@ def _point(theta, theta_dot, d, d_dot, tau, pv, rating, strap, theta_lo, out, i)
     load_cell = pv[I_LOAD_CELL] != 0.0
     q_member, f_m = fast._member_q(delta, delta_theta, phi, phi_theta, pv)
     q_sea = q_member + fast._see_damping_q(phi, phi_dot, delta, delta_dot, delta_theta, phi_theta, pv)
-    # acceleration (the reference clips the loop closure: no NaN where unreachable)
-    q, m, dm, _ = fast._generalized_force(theta, theta_dot, d, d_dot, tau, pv)
+    # acceleration (the reference clips the loop closure: no NaN where unreachable), from the
+    # same kinematic snapshot (computed once per point)
+    q, m, dm = fast._forces(theta, theta_dot, tau, kin, pv)
     acc = (q - 0.5 * dm * theta_dot**2) / m
     h_dd = -wx * acc + wy * theta_dot**2
     com_dd = h_dd + cx * acc - cy * theta_dot**2

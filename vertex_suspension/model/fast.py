@@ -17,6 +17,18 @@ random states (observed: a few 1e-12 at worst), trajectories to 1e-9, quasi-stat
 1e-9 rad. Extra elements (``CornerModel(extra=...)``, diagnosis candidates) are *not* part of
 the fast path; use the reference for those.
 
+Two things keep the acceleration cheap without changing a bit of it (``test_fast`` and the
+backends' tests compare the numbers; the replay's outputs are the same bytes). The scalar
+kernels of the dynamics path are inlined into their callers (numba's ``inline="always"``):
+each call of one compiled function by another with an array argument (``pv``) costs an atomic
+increment and decrement of the array's reference count, which were about a third of an
+acceleration's time. And the lever angle (an atan2) is computed only where a force law may need
+it: the laws compare it with ``phi_max`` only, and a slope test shows most states short of it
+(:func:`_lever_angle`). A caller's numba cache holds the inlined code, and numba checks only
+the caller's own file: after a change here, delete the caches (``find . -name '*.nbi' -delete``)
+and run the warm-up (``python3 -m vertex_suspension.ros.warmup``), or the callers in other
+modules keep the code they were compiled with.
+
 Parameters travel as one flat float64 vector, :func:`pack`; the layout is given by the
 ``I_*`` index constants below (``PARAM_NAMES[i]`` names entry i). Everything is SI.
 
@@ -124,6 +136,8 @@ PARAM_NAMES: tuple[str, ...] = (
     "fric_r", "fric_eps",
     "fric_fs_pos", "fric_fc_pos", "fric_vs_pos", "fric_sigma_pos", "fric_delta_pos",
     "fric_fs_neg", "fric_fc_neg", "fric_vs_neg", "fric_sigma_neg", "fric_delta_neg",
+    # derived for the dynamics kernel: below this lever slope the lever is surely short of phi_max
+    "tan_phi_cut",                          # tan(phi_max) (1 - 1e-9), 0.0 (never) unless 0 < phi_max < 1.5
 )
 
 (I_WHEEL0_X, I_WHEEL0_Y, I_COM0_X, I_COM0_Y, I_GO_CHASSIS_X, I_GO_CHASSIS_Y, I_GO_ARM_X,
@@ -139,7 +153,8 @@ PARAM_NAMES: tuple[str, ...] = (
  I_THETA_MAX, I_STOP_K, I_STOP_C_POS, I_STOP_C_NEG,
  I_FRIC_R, I_FRIC_EPS,
  I_FRIC_FS_POS, I_FRIC_FC_POS, I_FRIC_VS_POS, I_FRIC_SIGMA_POS, I_FRIC_DELTA_POS,
- I_FRIC_FS_NEG, I_FRIC_FC_NEG, I_FRIC_VS_NEG, I_FRIC_SIGMA_NEG, I_FRIC_DELTA_NEG) = range(len(PARAM_NAMES))
+ I_FRIC_FS_NEG, I_FRIC_FC_NEG, I_FRIC_VS_NEG, I_FRIC_SIGMA_NEG, I_FRIC_DELTA_NEG,
+ I_TAN_PHI_CUT) = range(len(PARAM_NAMES))
 
 N_PARAMS = len(PARAM_NAMES)
 PARAM_INDEX = {name: i for i, name in enumerate(PARAM_NAMES)}
@@ -202,10 +217,22 @@ def pack(p: CornerParams) -> Array:
     (v[I_FRIC_FS_NEG], v[I_FRIC_FC_NEG], v[I_FRIC_VS_NEG], v[I_FRIC_SIGMA_NEG],
      v[I_FRIC_DELTA_NEG]) = (r.pivot_friction_Fs_neg, r.pivot_friction_Fc_neg, r.pivot_friction_vs_neg,
                              r.pivot_friction_sigma_neg, r.pivot_friction_delta_neg)
+    v[I_TAN_PHI_CUT] = tan_phi_cut(sea.phi_max)
     if not np.all(np.isfinite(v)):
         bad = [PARAM_NAMES[i] for i in np.flatnonzero(~np.isfinite(v))]
         raise ValueError(f"pack: non-finite parameter(s) {', '.join(bad)}")
     return v
+
+
+def tan_phi_cut(phi_max: float) -> float:
+    """The lever slope below which the dynamics kernel knows the lever angle is short of
+    ``phi_max`` without computing it (:func:`_kinematics_of`): ``tan(phi_max)`` less a relative
+    margin of 1e-9, far wider than the rounding of atan2 and of the slope test (a few 1e-16);
+    0.0 (test never taken, the angle always computed) unless ``0 < phi_max < 1.5``."""
+    phi_max = float(phi_max)
+    if not 0.0 < phi_max < 1.5:
+        return 0.0
+    return math.tan(phi_max) * (1.0 - 1e-9)
 
 
 def _as_pvec(p_or_pvec: CornerParams | Array) -> Array:
@@ -220,7 +247,7 @@ def _as_pvec(p_or_pvec: CornerParams | Array) -> Array:
 # ---------------------------------------------------------------------------------------------
 # Scalar kernels (the reference's expressions, in the reference's order)
 # ---------------------------------------------------------------------------------------------
-@_jit()
+@_jit(inline="always")
 def _sign(v):
     if v > 0.0:
         return 1.0
@@ -229,7 +256,7 @@ def _sign(v):
     return v            # 0.0, -0.0 or NaN, as np.sign
 
 
-@_jit()
+@_jit(inline="always")
 def _power_damping(v, c_pos, c_neg, n_pos, n_neg, split_by):
     """elements._power_damping: c |v|^(n+1) sgn(v), (c, n) chosen by sgn(split_by)."""
     if split_by > 0.0:
@@ -243,7 +270,7 @@ def _power_damping(v, c_pos, c_neg, n_pos, n_neg, split_by):
 
 # The nominal force laws, each once, shared by the dynamics, output and quasi-static kernels
 # (``test_fast`` compares each with its element on random states).
-@_jit()
+@_jit(inline="always")
 def go_spring_force(go_x, pv):
     """GOSpring's ``dual_rate_force`` (eqs. 2.4, 3.16, 3.18): compression force [N] at damper
     deflection go_x."""
@@ -255,7 +282,7 @@ def go_spring_force(go_x, pv):
     return keq * (xp + xc) + pv[I_GO_K_LOWER] * (go_x - xc)
 
 
-@_jit()
+@_jit(inline="always")
 def see_member_law(delta, pv):
     """The member's compression force [N] at compression delta: ``elements.see_member_force``
     (SEESpring, eq. 2.2 with the strap and bushings, errata 3) or LoadCellMember's stiff link."""
@@ -266,7 +293,7 @@ def see_member_law(delta, pv):
     return pv[I_SEE_PRELOAD_FORCE] + pv[I_SEE_BUSHING_RATE] * delta
 
 
-@_jit()
+@_jit(inline="always")
 def _member_q(delta, delta_theta, phi, phi_theta, pv):
     """SEESpring (with its bushing stop past phi_max) or LoadCellMember: (Q [N m], member
     compression force [N])."""
@@ -276,7 +303,7 @@ def _member_q(delta, delta_theta, phi, phi_theta, pv):
     return -f_m * delta_theta - pv[I_SEE_STOP_RATE] * max(phi - pv[I_PHI_MAX], 0.0) * phi_theta, f_m
 
 
-@_jit()
+@_jit(inline="always")
 def _see_damping_q(phi, phi_dot, delta, delta_dot, delta_theta, phi_theta, pv):
     """SEEDamping's generalized force [N m]: the bushings (and the SEE damper once the spring
     moves), and the bushing stop's damping past phi_max."""
@@ -292,7 +319,7 @@ def _see_damping_q(phi, phi_dot, delta, delta_dot, delta_theta, phi_theta, pv):
     return q_sd
 
 
-@_jit()
+@_jit(inline="always")
 def _swingarm_points(c, s, pv):
     """The wheel centre and the swingarm's centre of mass (wx, wy, cx, cy) at cos, sin theta
     (Geometry.wheel_centre / swingarm_com)."""
@@ -300,7 +327,7 @@ def _swingarm_points(c, s, pv):
             pv[I_COM0_X] * c - pv[I_COM0_Y] * s, pv[I_COM0_X] * s + pv[I_COM0_Y] * c)
 
 
-@_jit()
+@_jit(inline="always")
 def _mass_terms(wx, wy, cx, cy, pv):
     """CornerModel.mass from the wheel centre and the swingarm's centre of mass: (M, dM/dtheta)."""
     m_s = pv[I_M_S]
@@ -312,13 +339,35 @@ def _mass_terms(wx, wy, cx, cy, pv):
     return m, dm
 
 
-@_jit()
+@_jit(inline="always")
+def _lever_angle(cp, sp, pv, exact):
+    """phi from the cosine and sine of ``sense phi``; not ``exact``: ``-inf`` where the slope test
+    ``sense sp < tan_phi_cut cp`` with ``cp > 0`` shows the lever short of ``phi_max``
+    (:func:`tan_phi_cut`), else the angle."""
+    sense = pv[I_SENSE]
+    cut = pv[I_TAN_PHI_CUT]
+    if not exact and cut > 0.0 and cp > 0.0 and sense * sp < cut * cp:
+        return -math.inf
+    return sense * math.atan2(sp, cp)
+
+
+@_jit(inline="always")
 def _kinematics(theta, theta_dot, d, d_dot, pv):
     """The corner's kinematic snapshot (CornerModel.snapshot), shared by every compiled kernel.
 
     Returns (wx, wy, cx, cy, sin theta, dL_GO/dtheta, L_GO rate, GO deflection, phi, phi rate,
     dphi/dtheta, dd/dtheta, delta, ddelta/dtheta, delta rate, reachable).
     """
+    return _kinematics_of(theta, theta_dot, d, d_dot, pv, True)
+
+
+@_jit(inline="always")
+def _kinematics_of(theta, theta_dot, d, d_dot, pv, exact_phi):
+    """:func:`_kinematics`; with ``exact_phi`` False the lever angle phi is returned only where
+    the lever may be at or past ``phi_max`` and is ``-inf`` where it is surely short of it (the
+    slope test ``sense sin < tan_phi_cut cos`` with ``cos > 0``): the force laws compare phi
+    with ``phi_max`` only (:func:`_member_q`, :func:`_see_damping_q`), so they give the same
+    numbers, bit for bit, without the atan2 call (the dynamics kernel's most frequent case)."""
     c = math.cos(theta)
     s = math.sin(theta)
     wx, wy, cx, cy = _swingarm_points(c, s, pv)
@@ -354,7 +403,7 @@ def _kinematics(theta, theta_dot, d, d_dot, pv):
     sa = pv[I_SIN_ALPHA_ACT_ARM]
     cp = cpsi * ca + spsi * sa
     sp = spsi * ca - cpsi * sa
-    phi = sense * math.atan2(sp, cp)
+    phi = _lever_angle(cp, sp, pv, exact_phi)
     # Geometry.actuator_length(theta, phi)
     pax = p0x + (pv[I_P2A_X] * cp - pv[I_P2A_Y] * sp)
     pay = p0y + (pv[I_P2A_X] * sp + pv[I_P2A_Y] * cp)
@@ -388,14 +437,23 @@ def _kinematics(theta, theta_dot, d, d_dot, pv):
      delta_dot, reachable)
 
 
-@_jit()
+@_jit(inline="always")
 def _generalized_force(theta, theta_dot, d, d_dot, tau, pv):
     """Sum of the nominal elements' generalized forces [N m] and the two mass terms.
 
     Returns (Q, M, dM/dtheta, reachable).
     """
+    k = _kinematics_of(theta, theta_dot, d, d_dot, pv, False)
+    q, m, dm = _forces(theta, theta_dot, tau, k, pv)
+    return q, m, dm, k[15]
+
+
+@_jit(inline="always")
+def _forces(theta, theta_dot, tau, kin, pv):
+    """The nominal elements' generalized force [N m] and the two mass terms (Q, M, dM/dtheta)
+    at the kinematic snapshot ``kin`` of :func:`_kinematics_of` (phi exact or not)."""
     (wx, wy, cx, cy, s, go_dl, go_v, go_x, phi, phi_dot, phi_theta, d_theta, delta, delta_theta,
-     delta_dot, reachable) = _kinematics(theta, theta_dot, d, d_dot, pv)
+     delta_dot, reachable) = kin
 
     total = 0.0
     # GravityLoad
@@ -437,10 +495,10 @@ def _generalized_force(theta, theta_dot, d, d_dot, tau, pv):
     total = total + tau * 1.0
 
     m, dm = _mass_terms(wx, wy, cx, cy, pv)
-    return total, m, dm, reachable
+    return total, m, dm
 
 
-@_jit()
+@_jit(inline="always")
 def acceleration(theta, theta_dot, d, d_dot, tau, pvec):
     """Swingarm angular acceleration (Q - 1/2 M' theta_dot^2) / M [rad/s^2].
 
