@@ -25,9 +25,9 @@ increment and decrement of the array's reference count, which were about a third
 acceleration's time. And the lever angle (an atan2) is computed only where a force law may need
 it: the laws compare it with ``phi_max`` only, and a slope test shows most states short of it
 (:func:`_lever_angle`). A caller's numba cache holds the inlined code, and numba checks only
-the caller's own file: after a change here, delete the caches (``find . -name '*.nbi' -delete``)
-and run the warm-up (``python3 -m vertex_suspension.ros.warmup``), or the callers in other
-modules keep the code they were compiled with.
+the caller's own file, so this module keeps a hash of every kernel module's source beside the
+caches and deletes them when it changes (:func:`refresh_kernel_caches`, at import): the callers
+in other modules never run the code they were compiled with before a change here.
 
 Parameters travel as one flat float64 vector, :func:`pack`; the layout is given by the
 ``I_*`` index constants below (``PARAM_NAMES[i]`` names entry i). Everything is SI.
@@ -70,6 +70,101 @@ Array = np.ndarray
 # ---------------------------------------------------------------------------------------------
 # numba: cache where a cache directory is writable, plain JIT otherwise
 # ---------------------------------------------------------------------------------------------
+#: the package's modules that define compiled kernels (relative to the package): a kernel in one
+#: of them may call, and inline, kernels of the others
+KERNEL_MODULES = ("model/fast.py", "model/fastprocess.py", "estimation/fastukf.py", "estimation/fastframes.py",
+                  "estimation/fastoutputs.py", "estimation/fastvehicle.py", "estimation/glitch.py",
+                  "diagnosis/compiled.py")
+_STAMP = "vertex_suspension-kernels.sha256"
+
+
+def _cache_dir_for(py_file: str) -> str | None:
+    """The directory numba caches ``py_file``'s kernels in: its own choice, the first of its
+    locators that accepts the file (``NUMBA_CACHE_DIR``, the ``__pycache__`` beside the module,
+    the user-wide cache)."""
+    from numba.core import caching
+
+    def probe() -> None:  # a stand-in function: the locators read only its first line
+        pass
+    for cls in caching.CacheImpl._locator_classes:
+        try:
+            loc = cls.from_function(probe, py_file)
+        except Exception:  # noqa: BLE001 - a locator that cannot handle the file is skipped, as numba does
+            loc = None
+        if loc is not None:
+            return loc.get_cache_path()
+    return None
+
+
+def refresh_kernel_caches(files: Sequence[str], cache_dir_for: Callable[[str], str | None] = _cache_dir_for) -> bool:
+    """Delete the cached kernels of ``files`` when any of their sources changed since the caches
+    were written; returns whether it deleted.
+
+    numba checks a cached kernel against its own source file only, but a kernel holds the code
+    of the compiled functions it calls from other modules (inlined, or linked in), so after a
+    change of ``fast.py`` the kernels of ``fastukf.py`` would load their old copies. A hash of
+    all kernel modules' sources is kept beside each cache (``vertex_suspension-kernels.sha256``);
+    where it differs, that cache's ``.nbi``/``.nbc`` files of these modules are deleted and the
+    kernels are compiled anew on first use (or by the warm-up). Unwritable or missing caches
+    are left alone: the kernels then compile in memory, as :func:`_jit` does."""
+    import hashlib
+    import os
+
+    h = hashlib.sha256()
+    for f in files:
+        try:
+            with open(f, "rb") as fh:
+                h.update(fh.read())
+        except OSError:
+            h.update(b"missing " + f.encode())
+    digest = h.hexdigest()
+    deleted = False
+    by_dir: dict[str, list[str]] = {}
+    for f in files:
+        d = cache_dir_for(f)
+        if d:
+            by_dir.setdefault(d, []).append(os.path.splitext(os.path.basename(f))[0])
+    for d, stems in by_dir.items():
+        stamp = os.path.join(d, _STAMP)
+        try:
+            with open(stamp) as fh:
+                if fh.read().strip() == digest:
+                    continue
+        except OSError:
+            pass
+        try:
+            names = os.listdir(d)
+        except OSError:
+            continue
+        for name in names:
+            if name.endswith((".nbi", ".nbc")) and name.split(".", 1)[0] in stems:
+                try:
+                    os.remove(os.path.join(d, name))
+                    deleted = True
+                except OSError:  # another process removed it first, or read-only: numba copes
+                    pass
+        try:
+            tmp = f"{stamp}.{os.getpid()}"
+            with open(tmp, "w") as fh:
+                fh.write(digest + "\n")
+            os.replace(tmp, stamp)
+        except OSError:
+            pass
+    return deleted
+
+
+def _refresh_package_kernel_caches() -> None:
+    import os
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        refresh_kernel_caches([os.path.join(root, m) for m in KERNEL_MODULES])
+    except Exception as exc:  # noqa: BLE001 - a stale-cache check must never stop the package
+        warnings.warn(f"compiled-kernel cache check skipped: {type(exc).__name__}: {exc}", RuntimeWarning, stacklevel=2)
+
+
+_refresh_package_kernel_caches()
+
+
 def _jit(**options: Any) -> Callable:
     """``numba.njit(cache=True, **options)``, or without the cache if no cache dir is usable.
 
