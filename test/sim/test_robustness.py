@@ -122,3 +122,78 @@ def test_the_oracle_bound_needs_a_model_a_filter_can_run():
     for truth in ("clean", "friction", "stiction", "actuator_lag+50%"):
         with pytest.raises(ValueError, match="no filter model"):
             R.oracle_log_lr(R.Case(truth, "impulse", "fl"))
+
+
+# -- the truth of the SEA-side effects, and the pin's lost motion ---------------------------------
+_RECORDINGS: dict = {}
+
+
+def _recording(case: R.Case):
+    """One simulation per case in this module (an injected effect takes tens of seconds)."""
+    if case not in _RECORDINGS:
+        _RECORDINGS[case] = R.recording(case)
+    return _RECORDINGS[case]
+
+
+def _virtual_work_ratio(case: R.Case, truth: dict):
+    """(actuator force x dd/dtheta) / (member force x delta_theta) at rest (the first 1.5 s, no
+    damping): -1 for a massless lever in balance."""
+    import numpy as np
+
+    from vertex_suspension.model.params import load_config
+    m, _ = R.truth_model(load_config(), case.truth, case.corner)
+    k = m.snapshot(truth["theta"], truth["theta_dot"], truth["d"], np.gradient(truth["d"], truth["t"]))
+    rest = (truth["t"] < 1.5) & (np.abs(truth["see_force"]) > 1.0)
+    return np.median(truth["actuator_force"][rest] * k.act_dtheta[rest]
+                     / (truth["see_force"][rest] * k.delta_theta[rest]))
+
+
+@pytest.mark.parametrize("truth", ["clean", "compliance", "backlash"])
+def test_the_physical_truth_keeps_the_lever_in_balance(truth):
+    """The truth's actuator force is the lever's: its virtual work balances the member's (the
+    truth's own member force, made by the injected element). The raw truth read the actuator
+    force from the nominal elements, which breaks the balance for the SEA-side effects
+    (measured: -1.55 for the progressive bushing, -4.3 for the pin gap)."""
+    case = R.Case(truth, "impulse", "fr")
+    rec = _recording(case)
+    phys = R.physical_truth(case, rec)
+    assert _virtual_work_ratio(case, phys) == pytest.approx(-1.0, abs=0.01)   # backlash: the nominal pose's arms
+    if truth == "clean":
+        assert all((phys[q] == rec.truth[q]).all() for q in rec.truth)
+    else:
+        assert abs(_virtual_work_ratio(case, rec.truth) + 1.0) > 0.3
+
+
+def test_the_pin_gap_truth_has_no_actuator_force_while_the_lever_floats():
+    import numpy as np
+    case = R.Case("backlash", "impulse", "fr")
+    phys = R.physical_truth(case, _recording(case))
+    slack = phys["see_force"] == 0.0
+    assert 0.01 < slack.mean() < 0.5
+    assert (phys["actuator_force"][slack] == 0.0).all()
+    assert (np.abs(phys["actuator_force"][~slack]) > 0.0).all()
+
+
+@pytest.fixture(scope="module")
+def fl_backlash_sweep():
+    """FL (no load cell), a pin gap of 2 mm in the truth, a 30 s sweep (slow: the reference
+    integrator)."""
+    gap = R.Honesty(monitor=True, pin_gap=0.002)
+    return R.run_case(R.Case("backlash", "sweep", "fl"), (BEFORE, gap))
+
+
+@pytest.mark.slow
+def test_a_pin_gap_leaves_the_nominal_filter_valid_and_wrong_after_a_reversal(fl_backlash_sweep):
+    """FL sees nothing of the gap (no load cell), and after the member force changes sign at
+    7 s the pin bears on the slot's other end: the offset is off by the gap."""
+    before, _ = fl_backlash_sweep
+    for q in ("phi", "see_force", "actuator_force"):
+        assert before.metrics[q]["valid"] == 1.0 and before.metrics[q]["coverage"] < 0.5, q
+
+
+@pytest.mark.slow
+def test_the_offset_opened_at_member_force_reversals_covers_the_gap(fl_backlash_sweep):
+    _, gap = fl_backlash_sweep
+    for q in R.HEADLINE:
+        m = gap.metrics[q]
+        assert m["valid"] == 1.0 and m["coverage"] >= 0.85, (q, m)

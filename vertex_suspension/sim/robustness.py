@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..estimation.consider import ConsiderSettings, ConsiderTable, combine
+from ..estimation.corner import EstimatorSettings
 from ..estimation.monitor import MonitorSettings
 from ..estimation.pipeline import ACTUATOR, LOAD_CELL, CornerPipeline, PipelineSettings, recording_events, run_recording
 from ..model import units as u
@@ -91,10 +92,13 @@ class Honesty:
     monitor: bool = False
     consider_settings: ConsiderSettings = field(default_factory=ConsiderSettings)
     monitor_settings: MonitorSettings = field(default_factory=MonitorSettings)
+    #: lost motion of the actuator pin the filter allows for [m] (``EstimatorSettings.pin_gap``)
+    pin_gap: float = 0.0
 
     @property
     def label(self) -> str:
-        return "+".join(n for n, on in (("consider", self.consider), ("monitor", self.monitor)) if on) or "nominal"
+        return "+".join(n for n, on in (("consider", self.consider), ("monitor", self.monitor),
+                                        ("pin_gap", self.pin_gap > 0)) if on) or "nominal"
 
 
 @dataclass(frozen=True)
@@ -189,6 +193,61 @@ def evaluate(est, truth: dict[str, np.ndarray], valid: np.ndarray, consider: Con
     return out
 
 
+#: injected effects on the SEA side of the lever (the member between the lever and the swingarm):
+#: they change the lever's balance, so the actuator force (and, for the pin gap, the lever angle)
+#: of the truth must be read from the physical member, not from the nominal elements
+SEA_SIDE_EFFECTS = ("backlash", "compliance")
+
+
+def physical_truth(case: Case, rec, cfg: VertexConfig | None = None) -> dict[str, np.ndarray]:
+    """The recording's truth with the lever's physical actuator force and lever angle.
+
+    :func:`..synthetic.truth_of` reads the actuator force from the *nominal* SEA-side elements
+    (``-Q_SEA / (dd/dtheta)``) and phi from the nominal loop closure at the drive's length. With
+    an injected SEA-side effect neither is what the real lever does:
+
+    - ``compliance`` (progressive bushing): the member carries the progressive force, so the lever
+      balance, and the actuator force, include the injected element's generalized force;
+    - ``backlash`` (pin gap): the pin bears on one end of its slot, at ``d +- gap/2``, or the
+      lever floats at the member's zero-force pose while that pose lies inside the slot (member
+      and actuator force zero). Phi and the actuator force are those of that effective pose.
+
+    Other truths are returned unchanged (a copy). Vectorised over the samples."""
+    truth = dict(rec.truth)
+    if case.truth not in SEA_SIDE_EFFECTS:
+        return truth
+    cfg = cfg or load_config()
+    model, _ = truth_model(cfg, case.truth, case.corner)
+    inj = next(e for e in model.elements if isinstance(e, injected.Injected))
+    t, th, thd, d = (np.asarray(truth[k], float) for k in ("t", "theta", "theta_dot", "d"))
+    dd = np.gradient(d, t)
+    k = model.snapshot(th, thd, d, dd, 0.0, 0.0)
+    if case.truth == "compliance":
+        q_sea = -truth["actuator_force"] * k.act_dtheta           # the nominal SEA-side elements
+        truth["actuator_force"] = -(q_sea + inj.generalized_force(k)) / k.act_dtheta
+        return truth
+    h = 0.5 * inj.gap
+    nominal = inj._model
+    sea = inj._sea
+
+    def side(x):
+        ke = nominal.snapshot(th, thd, d + x, dd, 0.0, 0.0)
+        q = sum((e.generalized_force(ke) for e in sea), np.zeros_like(th))
+        return ke, q, nominal.element_forces(ke)["member_force"]
+    k_lo, q_lo, f_lo = side(-h * np.ones_like(th))
+    k_hi, q_hi, f_hi = side(h * np.ones_like(th))
+    slack = np.sign(f_lo) != np.sign(f_hi)
+    lo = np.abs(f_lo) < np.abs(f_hi)
+    # floating: the member's zero-force pose inside the slot (linear in the slot's width)
+    w = np.where(slack, f_lo / np.where(f_lo != f_hi, f_lo - f_hi, 1.0), 0.0)
+    k_0, _, _ = side(-h + 2.0 * h * np.clip(w, 0.0, 1.0))
+    truth["phi"] = np.where(slack, k_0.phi, np.where(lo, k_lo.phi, k_hi.phi))
+    q = np.where(slack, 0.0, np.where(lo, q_lo, q_hi))
+    arm = np.where(lo, k_lo.act_dtheta, k_hi.act_dtheta)
+    truth["actuator_force"] = np.where(slack, 0.0, -q / arm)
+    return truth
+
+
 def recording(case: Case, cfg: VertexConfig | None = None, cache: str | None = None):
     """The case's SYNTHETIC recording (deterministic in the case). ``cache``: a directory where
     recordings are kept as pickles, keyed by the case (the simulation of an injected effect
@@ -223,16 +282,18 @@ def run_case(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg
     rec = recording(case, cfg, cache)
     cfg = cfg or load_config()
     nominal = CornerModel(cfg.corner(case.corner))
+    truth = physical_truth(case, rec, cfg)
     out, runs = [], {}
     for h in variants:
-        key = h.monitor_settings if h.monitor else None
+        key = (h.monitor_settings if h.monitor else None, h.pin_gap)
         if key not in runs:
-            runs[key] = run_recording(nominal, rec, PipelineSettings(monitor=key))
+            runs[key] = run_recording(nominal, rec, PipelineSettings(monitor=key[0],
+                                                                     estimator=EstimatorSettings(pin_gap=h.pin_gap)))
         est, pipe = runs[key]
         valid = np.array([e.valid for e in est], bool)
         table = ConsiderTable.build(nominal, h.consider_settings) if h.consider else None
         mon = pipe.monitor if h.monitor else None
-        out.append(CaseResult(case, evaluate(est, rec.truth, valid, table),
+        out.append(CaseResult(case, evaluate(est, truth, valid, table),
                               mon.alarms if mon is not None else 0,
                               mon.first_alarm if mon is not None else math.nan))
     return out if isinstance(honesty, tuple) else out[0]
