@@ -5,7 +5,9 @@ effects at their default range, the parameter perturbations, the actuator lag) x
 sweep x the corners (default FR and FL: in the bundled configuration RL and RR have FL's
 parameters exactly, so their cases would repeat FL's); each recording is filtered by the nominal
 estimator ("before") and
-with the consider term and the model-gap monitor ("after"). Prints one JSON object:
+with the consider term, the model-gap monitor and the pin's lost motion ("after"). The truth of
+the SEA-side effects is the physical lever's (:func:`~vertex_suspension.sim.robustness.physical_truth`).
+Prints one JSON object:
 ``coverage_min``, ``sigma_ratio_median`` (after; ``*_before`` likewise), the monitor's
 ``monitor_detection_rate`` (injected effects: a first ERROR within 10 s of the excitation; the
 excitation is the impulse at 2 s or the start of the sweep) and ``monitor_false_alarms_per_hour``
@@ -27,7 +29,10 @@ from vertex_suspension.sim import injected
 from vertex_suspension.sim import robustness as R
 
 BEFORE = R.Honesty()
-AFTER = R.Honesty(consider=True, monitor=True)
+#: the lost motion the filter allows for in the "after" estimator (an assumption: the dissertation
+#: gives no clearance for the actuator's lever pin; 2 mm is the injected effect's default gap)
+PIN_GAP = 0.002
+AFTER = R.Honesty(consider=True, monitor=True, pin_gap=PIN_GAP)
 EXCITATION_S = {"impulse": 2.0, "sweep": 0.0}
 
 
@@ -190,7 +195,7 @@ def main() -> int:
     print(json.dumps(out, default=float))
     if a.markdown:
         Path(a.markdown).write_text("## before (nominal filter)\n\n" + R.markdown(before)
-                                    + "\n\n## after (consider term + monitor)\n\n" + R.markdown(after) + "\n")
+                                    + "\n\n## after (consider term + monitor + pin gap)\n\n" + R.markdown(after) + "\n")
     if a.json_out:
         Path(a.json_out).write_text(json.dumps({"summary": out, "before": [r.as_dict() for r in before],
                                                 "after": [r.as_dict() for r in after]}, indent=1))

@@ -68,6 +68,13 @@ class EstimatorSettings:
     maneuver_boost: float = 4.0                           #: ... then Q on tau is multiplied by this ...
     maneuver_steps: int = 10                              #: ... for this many predictions
     offset_freeze: float = 0.5                            #: s after a detected impulse without offset learning
+    #: lost motion in the actuator's lever pin [m] (0: none modelled). The pin bears on the end
+    #: of its slot that the member force pushes it to, so the drive's effective offset jumps by
+    #: up to the gap each time the member force changes sign; the filter's offset state then
+    #: gets the variance of a jump uniform in +-``pin_gap`` at each such reversal
+    #: (:meth:`CornerEstimator.member_force`), and nowhere else.
+    pin_gap: float = 0.0
+    pin_gap_band: float = 50.0                            #: N; |force| below max(this, 2 sigma): no sign
 
     def process_noise(self, dt: float, boost: float = 1.0) -> Array:
         a = np.exp(-dt / self.tau_corr)
@@ -320,6 +327,7 @@ class CornerEstimator:
         self.initialised = False
         self._boost_left = 0
         self._freeze_until = -np.inf
+        self._member_sign = 0
         from scipy.stats import chi2
         self._maneuver_threshold = {1: float(chi2.ppf(settings.maneuver_nis, 1)),
                                     2: float(chi2.ppf(settings.maneuver_nis, 2))}
@@ -408,6 +416,7 @@ class CornerEstimator:
         self.initialised = True
         self._boost_left = 0
         self._freeze_until = -np.inf
+        self._member_sign = 0
 
     def add_encoder(self, t: float, theta: float, velocity: float | None = None) -> bool:
         """Update with an accepted (glitch-filtered) encoder sample; returns whether used."""
@@ -531,6 +540,43 @@ class CornerEstimator:
         except (ValueError, np.linalg.LinAlgError):
             return
         f.counts["re-seeded: rate from the samples that agree"] += 1
+
+    def member_reversal(self) -> bool:
+        """:meth:`member_force` with the member force's mean and one-sigma at the filter's
+        posterior (the backend's summary of the outputs: the same numbers on either backend).
+        For the pipeline, after each used encoder sample, where ``pin_gap`` > 0."""
+        if self.settings.pin_gap <= 0.0 or not self.initialised or self.t is None:
+            return False
+        from .frames import ROW
+        f = self.ufilter
+        try:
+            mean, sd = self.backend.summary(self.t, f.x, f.P)
+        except (np.linalg.LinAlgError, ValueError):
+            return False
+        i = ROW.index("see_force")
+        return self.member_force(float(mean[i]), float(sd[i]))
+
+    def member_force(self, force: float, sigma: float) -> bool:
+        """The lost-motion model of the actuator pin (``EstimatorSettings.pin_gap``): given the
+        member force's estimate and its one-sigma, raise the offset's variance by pin_gap^2 / 3
+        when the force has changed sign since it was last clearly of one sign (|force| above
+        max(``pin_gap_band``, 2 sigma)). Returns whether it did. A no-op without a gap."""
+        s = self.settings
+        if s.pin_gap <= 0.0 or not self.initialised or not (math.isfinite(force) and math.isfinite(sigma)):
+            return False
+        if abs(force) <= max(s.pin_gap_band, 2.0 * sigma):
+            return False
+        sign = 1 if force > 0.0 else -1
+        if sign == self._member_sign or self._member_sign == 0:
+            self._member_sign = sign
+            return False
+        self._member_sign = sign
+        f = self.ufilter
+        P = np.array(f.P, float)
+        P[3, 3] += s.pin_gap**2 / 3.0
+        f.P = P
+        f.counts["pin gap: member force reversed, offset variance raised"] += 1
+        return True
 
     def add_load_cell(self, t: float, force: float) -> bool:
         """Update with a load-cell force sample; returns whether used."""

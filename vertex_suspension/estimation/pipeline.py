@@ -686,6 +686,8 @@ class CornerPipeline:
                 self.monitor.observe(self.estimator, "encoder", r.t, used)
             if self.settings.rest_prior_s > 0.0 and used:
                 self._rest_prior(r.t, r.x)
+            if used and self.estimator.settings.pin_gap > 0.0:
+                self.estimator.member_reversal()
             if not estimates:
                 continue
             est = self.estimator.estimate()
