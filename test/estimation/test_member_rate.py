@@ -1,0 +1,138 @@
+"""The member rate learned online on the load-cell corner, and the pin gap's lost motion.
+
+SYNTHETIC data: the truths are this package's model with the member rate changed (or a
+progressive bushing injected), which the nominal filter does not run; the rate regression reads
+only the load cell, the encoder and the drive, and its answer is checked against the rate the
+truth was made with.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vertex_suspension.estimation.corner import EstimatorSettings
+from vertex_suspension.estimation.member_rate import MemberRate, MemberRateSettings, member_deflection
+from vertex_suspension.estimation.pipeline import PipelineSettings, run_recording
+from vertex_suspension.model.dynamics import CornerModel
+from vertex_suspension.sim import robustness as R
+
+
+def _learn(case: R.Case, config) -> MemberRate:
+    """The regression over the whole recording, with the encoder's glitch-passed angle."""
+    model = CornerModel(config.corner(case.corner))
+    rec = R.recording(case)
+    _, pipe = run_recording(model, rec, PipelineSettings(), log=True)
+    passed = {float(t) for t, o in pipe.encoder_log if o != "rejected:glitch"}
+    keep = np.array([float(t) in passed for t in rec.encoder_t])
+    te, th = rec.encoder_t[keep], rec.encoder_theta[keep]
+    d_in = np.interp(rec.load_cell_t + 0.05, rec.actuator_t, rec.actuator_d)
+    mr = MemberRate(model)
+    for t, f, d in zip(rec.load_cell_t, rec.load_cell_force, d_in):
+        k = int(np.searchsorted(te, t, side="right")) - 1
+        if k >= 0:
+            mr.push(t, f, th[k], d)
+    return mr
+
+
+@pytest.mark.parametrize("truth, factor", [("clean", 1.0), ("bushing_rate-30%", 0.7), ("bushing_rate+30%", 1.3)])
+@pytest.mark.parametrize("scenario", ["impulse", "sweep"])
+def test_the_rate_of_the_truth_is_learned_from_one_impulse_or_sweep(config, truth, factor, scenario):
+    mr = _learn(R.Case(truth, scenario, "fr"), config)
+    u, su = mr.estimate()
+    assert su < 0.05                                     # from the prior's 0.3
+    assert abs(u - (1.0 / factor - 1.0)) <= 2.0 * su, (u, su)
+    assert not mr.misfit
+
+
+def test_a_progressive_member_is_rejected_as_not_linear(config):
+    assert _learn(R.Case("compliance", "sweep", "fr"), config).misfit
+
+
+def test_at_rest_the_prior_is_all_there_is(config):
+    model = CornerModel(config.corner("fr"))
+    mr = MemberRate(model)
+    th, d = 0.3, 0.5
+    for i in range(500):                                  # a force that moves by 20 N: not excited
+        assert not mr.push(0.01 * i, 1000.0 + 10.0 * math.sin(i), th, d)
+    assert mr.estimate() == (0.0, MemberRateSettings().prior_sigma)
+    assert mr.points == 0 and not mr.misfit
+
+
+def test_bad_input_is_rejected_and_counted(config):
+    model = CornerModel(config.corner("fr"))
+    mr = MemberRate(model)
+    assert not mr.push(0.0, math.nan, 0.3, 0.5)
+    assert not mr.push(0.0, 100.0, math.inf, 0.5)
+    assert mr.rejected == 2
+    with pytest.raises(ValueError, match="load cell"):
+        MemberRate(CornerModel(config.corner("fl")))
+    with pytest.raises(ValueError, match="prior_sigma"):
+        MemberRateSettings(prior_sigma=0.0)
+    assert np.isfinite(member_deflection(model, np.array([0.2, 0.4]), np.array([0.5, 0.5]))).all()
+
+
+def test_learned_rate_restores_phi_on_a_softer_member(config):
+    """The case that motivated it: FR, member 30 % softer, phi within 2 sigma 0-11 % for the
+    nominal filter; the learned rate's correction brings it into the band over the valid part."""
+    nominal = R.Honesty()
+    learned = R.Honesty(member_rate=MemberRateSettings())
+    before, after = R.run_case(R.Case("bushing_rate-30%", "sweep", "fr"), (nominal, learned))
+    assert before.metrics["phi"]["coverage"] < 0.2
+    assert after.metrics["phi"]["valid"] == 1.0
+    assert after.metrics["phi"]["coverage"] >= 0.85
+    assert after.metrics["phi"]["rmse"] < 0.3 * before.metrics["phi"]["rmse"]
+
+
+# -- the pin gap's lost motion -------------------------------------------------------------------
+def _pipeline(config, gap: float, backend: str | None = None):
+    from vertex_suspension.estimation.pipeline import CornerPipeline
+    return CornerPipeline(CornerModel(config.corner("fl")), PipelineSettings(estimator=EstimatorSettings(pin_gap=gap)),
+                          backend)
+
+
+def test_the_offset_opens_once_per_member_force_reversal(config):
+    rec = R.recording(R.Case("clean", "impulse", "fl"))
+    pipe = _pipeline(config, 0.002)
+    est = pipe.estimator
+    for t, d, v in zip(rec.actuator_t[:50], rec.actuator_d[:50], rec.actuator_velocity[:50]):
+        pipe.push_actuator(t, d, v)
+    for t, th in zip(rec.encoder_t[:40], rec.encoder_theta[:40]):
+        pipe.push_encoder(t, th, None, estimates=False)
+    p0 = float(est.ufilter.P[3, 3])
+    assert not est.member_force(2000.0, 100.0)          # the first clear sign: no reversal yet
+    assert not est.member_force(30.0, 10.0)             # inside the band: no sign
+    assert not est.member_force(1500.0, 100.0)
+    assert est.member_force(-1500.0, 100.0)             # reversed
+    assert float(est.ufilter.P[3, 3]) == pytest.approx(p0 + 0.002**2 / 3.0)
+    assert not est.member_force(-900.0, 100.0)
+    assert est.ufilter.counts["pin gap: member force reversed, offset variance raised"] == 1
+    off = _pipeline(config, 0.0).estimator
+    assert not off.member_force(2000.0, 1.0) and not off.member_force(-2000.0, 1.0)
+
+
+@pytest.mark.slow
+def test_the_pin_gap_is_the_same_on_both_backends(config):
+    from vertex_suspension.estimation.backend import numba_available
+    if not numba_available():
+        pytest.skip("numba is not installed")
+    rec = R.recording(R.Case("clean", "impulse", "fl"))
+    out = {}
+    for b in ("numpy", "numba"):
+        pipe = _pipeline(config, 0.002, b)
+        est = []
+        from vertex_suspension.estimation.pipeline import ACTUATOR, LOAD_CELL, recording_events
+        for t, kind, i in recording_events(rec, 3.0):
+            if kind == ACTUATOR:
+                pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
+            elif kind != LOAD_CELL:
+                est.extend(pipe.push_encoder(t, rec.encoder_theta[i], None))
+        out[b] = (est, pipe.estimator.ufilter.counts["pin gap: member force reversed, offset variance raised"])
+    (a, na), (b, nb) = out["numpy"], out["numba"]
+    assert na == nb >= 2                                  # the impulse reverses the member force
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        for q in ("phi", "see_force", "actuator_offset"):
+            assert x.values[q] == pytest.approx(y.values[q], rel=1e-9, abs=1e-9)
+            assert x.sigmas[q] == pytest.approx(y.sigmas[q], rel=1e-9, abs=1e-9)
