@@ -5,7 +5,10 @@ effects at their default range, the parameter perturbations, the actuator lag) x
 sweep x the corners (default FR and FL: in the bundled configuration RL and RR have FL's
 parameters exactly, so their cases would repeat FL's); each recording is filtered by the nominal
 estimator ("before") and
-with the consider term, the model-gap monitor and the pin's lost motion ("after"). The truth of
+with the static consider term and the monitor ("previous"), with the pin's lost motion, the
+member rate learned online on the load-cell corner, the consider term elsewhere and the monitor
+("after"), and that with the static parameters also considered on the corners without a load
+cell ("wide"). The truth of
 the SEA-side effects is the physical lever's (:func:`~vertex_suspension.sim.robustness.physical_truth`).
 Prints one JSON object:
 ``coverage_min``, ``sigma_ratio_median`` (after; ``*_before`` likewise), the monitor's
@@ -24,15 +27,25 @@ import time
 from pathlib import Path
 
 
+from vertex_suspension.estimation.member_rate import MemberRateSettings
 from vertex_suspension.model.params import CORNER_NAMES
 from vertex_suspension.sim import injected
 from vertex_suspension.sim import robustness as R
 
 BEFORE = R.Honesty()
+#: the estimator as it was: the static consider term on the member rate and the monitor
+PREVIOUS = R.Honesty(consider=True, monitor=True)
 #: the lost motion the filter allows for in the "after" estimator (an assumption: the dissertation
 #: gives no clearance for the actuator's lever pin; 2 mm is the injected effect's default gap)
 PIN_GAP = 0.002
-AFTER = R.Honesty(consider=True, monitor=True, pin_gap=PIN_GAP)
+#: after: the pin's lost motion, the member rate learned online where a load cell measures it
+#: (the consider term's member rate elsewhere), the monitor
+AFTER = R.Honesty(consider=True, monitor=True, pin_gap=PIN_GAP, member_rate=MemberRateSettings())
+#: after, wide: also the GO rates, the masses and the load share considered on the corners
+#: without a load cell (their member forces are read through the statics)
+WIDE = R.Honesty(consider=True, monitor=True, pin_gap=PIN_GAP, member_rate=MemberRateSettings(),
+                 consider_unmeasured=("go.k_upper", "go.k_lower", "sprung_mass", "swingarm_mass", "load_share"))
+VARIANTS = {"before": BEFORE, "previous": PREVIOUS, "after": AFTER, "wide": WIDE}
 EXCITATION_S = {"impulse": 2.0, "sweep": 0.0}
 
 
@@ -114,7 +127,7 @@ def _result(d: dict) -> R.CaseResult:
 
 
 def _run_streaming(cases, workers: int, stream: str, cache: str | None = None) -> list:
-    """Every case as (before, after), in the order of ``cases``; each appended to ``stream``
+    """Every case as one result per :data:`VARIANTS`, in the order of ``cases``; each appended to ``stream``
     (JSON lines) as soon as it is done."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
     done = {}
@@ -122,7 +135,7 @@ def _run_streaming(cases, workers: int, stream: str, cache: str | None = None) -
         # the quick truths (compiled simulation) first, the injected effects (reference
         # integrator) after them: a run cut short still holds every parameter case
         todo = sorted(cases, key=lambda c: c.truth in injected.INJECTABLE)
-        futures = {ex.submit(R.run_case, c, (BEFORE, AFTER), None, cache): c for c in todo}
+        futures = {ex.submit(R.run_case, c, tuple(VARIANTS.values()), None, cache): c for c in todo}
         for f in as_completed(futures):
             pair = f.result()
             done[futures[f]] = pair
@@ -175,9 +188,12 @@ def main() -> int:
         both.sort(key=lambda pair: order.get(pair[0].case, len(order)))
     else:
         both = _run_streaming(cases, a.workers, a.stream, cache)
-    before = [b for b, _ in both]
-    after = [x for _, x in both]
-    sb, sa = R.summary(before), R.summary(after)
+    per = {name: [row[i] for row in both] for i, name in enumerate(VARIANTS)}
+    after = per["after"]
+    sums = {name: R.summary(rs) for name, rs in per.items()}
+    sums.update({f"{name}_{c}": R.summary([r for r in rs if r.case.corner == c])
+                 for name, rs in per.items() for c in ("fr", "fl")})
+    sa = sums["after"]
     rate, hit, n = detection(after)
     fa, hours, alarms, fa_per = (false_alarms(1.0 if a.quick else a.clean_minutes, a.workers,
                                               ("fl", "fr") if a.quick else tuple(a.corners.split(",")))
@@ -185,20 +201,24 @@ def main() -> int:
     out = {"cases": len(both), "cases_planned": len(cases), "coverage_min": sa["coverage_min"],
            "coverage_max": sa["coverage_max"],
            "coverage_in_band": sa["in_band"], "sigma_ratio_median": sa["sigma_ratio_median"],
-           "valid_mean": sa["valid_mean"],
-           "coverage_min_before": sb["coverage_min"], "coverage_max_before": sb["coverage_max"],
-           "coverage_in_band_before": sb["in_band"], "sigma_ratio_median_before": sb["sigma_ratio_median"],
+           "valid_mean": sa["valid_mean"], "cases_sigma_ratio_le_3": sa["cases_sigma_ratio_le_3"],
+           **{f"{k}_{name}": v for name, sm in sums.items() if name != "after" for k, v in
+              (("coverage_min", sm["coverage_min"]), ("coverage_in_band", sm["in_band"]),
+               ("sigma_ratio_median", sm["sigma_ratio_median"]), ("valid_mean", sm["valid_mean"]),
+               ("cases_sigma_ratio_le_3", sm["cases_sigma_ratio_le_3"]))},
            "monitor_detection_rate": rate, "monitor_detected": hit, "monitor_effect_runs": n,
            "monitor_false_alarms_per_hour": fa, "monitor_clean_hours": hours, "monitor_clean_alarms": alarms,
            "monitor_clean_alarms_per_scenario": fa_per, "monitor_detection_per_effect": detection_table(after),
            "matrix_s": time.perf_counter() - t0, "synthetic": True}
     print(json.dumps(out, default=float))
     if a.markdown:
-        Path(a.markdown).write_text("## before (nominal filter)\n\n" + R.markdown(before)
-                                    + "\n\n## after (consider term + monitor + pin gap)\n\n" + R.markdown(after) + "\n")
+        titles = {"before": "before (nominal filter)", "previous": "previous (static consider term + monitor)",
+                  "after": "after (pin gap + learned member rate + consider term + monitor)",
+                  "wide": "after, wide (also the static parameters considered on the corners without a load cell)"}
+        Path(a.markdown).write_text("".join(f"## {titles[name]}\n\n{R.markdown(rs)}\n\n" for name, rs in per.items()))
     if a.json_out:
-        Path(a.json_out).write_text(json.dumps({"summary": out, "before": [r.as_dict() for r in before],
-                                                "after": [r.as_dict() for r in after]}, indent=1))
+        Path(a.json_out).write_text(json.dumps({"summary": out, **{name: [r.as_dict() for r in rs]
+                                                                   for name, rs in per.items()}}, indent=1))
     return 0
 
 

@@ -23,8 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..estimation.consider import ConsiderSettings, ConsiderTable, combine
+from ..estimation.consider import CONSIDER_OUTPUTS, ConsiderSettings, ConsiderTable, combine
 from ..estimation.corner import EstimatorSettings
+from ..estimation.member_rate import MemberRate, MemberRateSettings
 from ..estimation.monitor import MonitorSettings
 from ..estimation.pipeline import ACTUATOR, LOAD_CELL, CornerPipeline, PipelineSettings, recording_events, run_recording
 from ..model import units as u
@@ -94,11 +95,18 @@ class Honesty:
     monitor_settings: MonitorSettings = field(default_factory=MonitorSettings)
     #: lost motion of the actuator pin the filter allows for [m] (``EstimatorSettings.pin_gap``)
     pin_gap: float = 0.0
+    #: the member's rate learned online on the corners with a load cell (:mod:`..estimation.
+    #: member_rate`), which there replaces the consider term's member rate (None: off)
+    member_rate: MemberRateSettings | None = None
+    #: parameters considered in addition on the corners without a load cell, whose member forces
+    #: are read through the statics (the GO rates, the masses, the load share)
+    consider_unmeasured: tuple[str, ...] = ()
 
     @property
     def label(self) -> str:
         return "+".join(n for n, on in (("consider", self.consider), ("monitor", self.monitor),
-                                        ("pin_gap", self.pin_gap > 0)) if on) or "nominal"
+                                        ("pin_gap", self.pin_gap > 0), ("member_rate", self.member_rate is not None))
+                        if on) or "nominal"
 
 
 @dataclass(frozen=True)
@@ -274,6 +282,53 @@ def recording(case: Case, cfg: VertexConfig | None = None, cache: str | None = N
     return rec
 
 
+#: the outputs the learned member rate corrects (the load cell measures the member force itself)
+RATE_CORRECTED = ("phi", "go_force", "actuator_force", "wheel_load", "actuator_offset")
+
+
+def learned_rate(model: CornerModel, rec, est: list, settings: MemberRateSettings, pipe: CornerPipeline,
+                 lag: float | None = None) -> tuple[list, np.ndarray]:
+    """The estimates of a load-cell corner corrected by the member rate learned online
+    (:mod:`..estimation.member_rate`), causally: the estimate at t uses the load-cell samples
+    whose drive length was known by t (t_i + lag <= t), each with the encoder's angle at its time
+    (the last sample the glitch filter passed: ``pipe`` ran with ``log=True``; not the filter's
+    angle, which a wrong member rate drags during an impulse) and the lag-compensated drive
+    report. Returns the corrected estimates and, per estimate, whether the linear member was
+    rejected by its residuals then (``misfit``)."""
+    from dataclasses import replace as _replace
+    lag = EstimatorSettings().actuator_lag if lag is None else lag
+    mr = MemberRate(model, settings)
+    passed = {float(t) for t, o in pipe.encoder_log if o != "rejected:glitch"}
+    keep = np.array([float(t) in passed for t in rec.encoder_t], bool)
+    te, th = np.asarray(rec.encoder_t, float)[keep], np.asarray(rec.encoder_theta, float)[keep]
+    table = ConsiderTable.build(model, ConsiderSettings(parameters=("sea.bushing_rate",)))
+    c = table.contributions["sea.bushing_rate"]
+    u_ref = 1.0 / (1.0 + ConsiderSettings().bushing_rate_rel) - 1.0
+    idx = [CONSIDER_OUTPUTS.index(q) for q in RATE_CORRECTED]
+    lt = np.asarray(rec.load_cell_t, float)
+    lf = np.asarray(rec.load_cell_force, float)
+    d_in = np.interp(lt + lag, rec.actuator_t, rec.actuator_d)
+    j = 0
+    out, misfit = [], np.zeros(len(est), bool)
+    for n, e in enumerate(est):
+        while j < lt.size and lt[j] + lag <= e.t:
+            k = int(np.searchsorted(te, lt[j], side="right")) - 1
+            if k >= 0:
+                mr.push(lt[j], lf[j], th[k], d_in[j])
+            j += 1
+        u, su = mr.estimate()
+        misfit[n] = mr.misfit
+        row = [float(np.interp(e.values["theta"], table.theta, c[:, i])) / u_ref for i in idx]
+        values, sigmas = dict(e.values), dict(e.sigmas)
+        for q, g in zip(RATE_CORRECTED, row):
+            # the offset is learned against the quasi-static length: b = d_in - d, so it moves
+            # against the table's length
+            values[q] = values[q] + (-g if q == "actuator_offset" else g) * u
+            sigmas[q] = float(math.hypot(sigmas[q], g * su))
+        out.append(_replace(e, values=values, sigmas=sigmas))
+    return out, misfit
+
+
 def run_case(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg: VertexConfig | None = None,
              cache: str | None = None) -> CaseResult | list[CaseResult]:
     """One case; with a tuple of :class:`Honesty` variants, one result per variant from the
@@ -288,10 +343,20 @@ def run_case(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg
         key = (h.monitor_settings if h.monitor else None, h.pin_gap)
         if key not in runs:
             runs[key] = run_recording(nominal, rec, PipelineSettings(monitor=key[0],
-                                                                     estimator=EstimatorSettings(pin_gap=h.pin_gap)))
+                                                                     estimator=EstimatorSettings(pin_gap=h.pin_gap)),
+                                      log=True)
         est, pipe = runs[key]
         valid = np.array([e.valid for e in est], bool)
-        table = ConsiderTable.build(nominal, h.consider_settings) if h.consider else None
+        cs = h.consider_settings
+        if h.consider_unmeasured and not nominal.params.load_cell:
+            from dataclasses import replace as _replace
+            cs = _replace(cs, parameters=tuple(dict.fromkeys(cs.parameters + h.consider_unmeasured)))
+        if h.member_rate is not None and nominal.params.load_cell:
+            est, misfit = learned_rate(nominal, rec, est, h.member_rate, pipe)
+            valid &= ~misfit
+            from dataclasses import replace as _replace   # the rate is carried by the estimate now
+            cs = _replace(cs, parameters=tuple(q for q in cs.parameters if q != "sea.bushing_rate"))
+        table = ConsiderTable.build(nominal, cs) if h.consider and cs.parameters else None
         mon = pipe.monitor if h.monitor else None
         out.append(CaseResult(case, evaluate(est, truth, valid, table),
                               mon.alarms if mon is not None else 0,
@@ -321,7 +386,8 @@ def run_matrix(case_list: list[Case], honesty: Honesty | tuple[Honesty, ...] = H
 def summary(results: list[CaseResult], quantities=HEADLINE) -> dict[str, float]:
     """``coverage_min``: the worst coverage over cases and quantities that have valid samples;
     ``coverage_max``; ``sigma_ratio_median``: the median over cases and quantities; the share
-    of (case, quantity) pairs in the 85-99 % coverage band; the mean share valid."""
+    of (case, quantity) pairs in the 85-99 % coverage band; the mean share valid;
+    ``cases_sigma_ratio_le_3``: the share of cases whose median over quantities is at most 3."""
     cov, ratio, valid = [], [], []
     for r in results:
         for q in quantities:
@@ -331,7 +397,10 @@ def summary(results: list[CaseResult], quantities=HEADLINE) -> dict[str, float]:
                 cov.append(m["coverage"])
                 ratio.append(m["sigma_ratio"])
     cov_a = np.array(cov)
+    per_case = [np.median([r.metrics[q]["sigma_ratio"] for q in quantities if r.metrics[q]["valid"] > 0])
+                for r in results if any(r.metrics[q]["valid"] > 0 for q in quantities)]
     return {"cases": len(results), "coverage_min": float(cov_a.min()) if cov else math.nan,
+            "cases_sigma_ratio_le_3": float(np.mean(np.array(per_case) <= 3.0)) if per_case else math.nan,
             "coverage_max": float(cov_a.max()) if cov else math.nan,
             "in_band": float(np.mean((cov_a >= 0.85) & (cov_a <= 0.99))) if cov else math.nan,
             "sigma_ratio_median": float(np.median(ratio)) if ratio else math.nan,
