@@ -28,11 +28,12 @@ def _learn(case: R.Case, config) -> MemberRate:
     keep = np.array([float(t) in passed for t in rec.encoder_t])
     te, th = rec.encoder_t[keep], rec.encoder_theta[keep]
     d_in = np.interp(rec.load_cell_t + 0.05, rec.actuator_t, rec.actuator_d)
+    v_in = np.interp(rec.load_cell_t + 0.05, rec.actuator_t, rec.actuator_velocity)
     mr = MemberRate(model)
-    for t, f, d in zip(rec.load_cell_t, rec.load_cell_force, d_in):
+    for t, f, d, v in zip(rec.load_cell_t, rec.load_cell_force, d_in, v_in):
         k = int(np.searchsorted(te, t, side="right")) - 1
         if k >= 0:
-            mr.push(t, f, th[k], d)
+            mr.push(t, f, th[k], d, v)
     return mr
 
 

@@ -2,8 +2,10 @@
 
 On a corner with a load cell the member's force F is measured, and its deflection x follows from
 the swingarm angle and the drive's length through the kinematics, up to the drive's power-cycle
-offset. So the member's compliance is a regression, x_kin(theta, d_in) = a F + c, with a = 1/k
-and the intercept c absorbing the offset (dx/dd is nearly constant over the travel). At rest one
+offset. So the member's compliance is a regression, x_kin(theta, d_in) = a F + c + e v, with
+a = 1/k, the intercept c absorbing the offset (dx/dd is nearly constant over the travel) and the
+drive's rate v absorbing an error of its lag compensation (measured: without it, a drive 50 %
+slower or faster than the filter's 50 ms lag made the fit reject the member in a sweep). At rest one
 pose gives one point and a is not determined: the prior (the rate known to +-30 %) is all there
 is. Once the force changes (an impulse, a sweep) the points spread and a is learned.
 
@@ -45,6 +47,7 @@ class MemberRateSettings:
     excitation_force: float = 130.0   #: N (10 x the load cell's one-sigma)
     misfit_force: float = 150.0       #: N, residual RMS above which the linear member does not fit
     misfit_t: float = 4.0             #: |t| of a quadratic term above which it does not either
+    rate_spread: float = 0.002        #: m/s, sd of the drive's rate before it is a regressor
     min_points: int = 20              #: excited samples before the data count
     #: one-sigma floor of u from the data: the regression's own bias (the drive's lag
     #: compensation, the member's damping during an impulse) was measured at 0.013-0.02 on
@@ -75,18 +78,21 @@ class MemberRate:
         self.model = model
         self.settings = settings
         self.k0 = float(model.params.sea.load_cell_rate)
-        # sufficient statistics of x = a F + c over the excited samples, F centred on its first value
+        # sufficient statistics of x = a F + c + e v (+ b F^2 for the curvature test) over the
+        # excited samples, F centred on its first value, v the drive's rate: [F, 1, v, F^2]
         self._f0: float | None = None
-        self._s = np.zeros(6)            # n, sum f, sum f^2, sum x, sum f x, sum x^2
-        self._q = np.zeros(3)            # sum f^3, sum f^4, sum f^2 x (the quadratic test)
+        self._zz = np.zeros((4, 4))
+        self._zx = np.zeros(4)
+        self._xx = 0.0
         self._recent: deque[tuple[float, float]] = deque()
         self.points = 0
         self.rejected = 0
 
-    def push(self, t: float, force: float, theta: float, d_in: float) -> bool:
-        """One load-cell sample with the angle and drive length at its time; returns whether it
-        was taken (excited and finite)."""
-        if not all(math.isfinite(v) for v in (t, force, theta, d_in)):
+    def push(self, t: float, force: float, theta: float, d_in: float, d_rate: float = 0.0) -> bool:
+        """One load-cell sample with the angle, the drive's (lag-compensated) length and its
+        rate at its time; returns whether it was taken (excited and finite). The rate is a
+        regressor: an error in the drive's lag shifts the length by lag error x rate."""
+        if not all(math.isfinite(v) for v in (t, force, theta, d_in, d_rate)):
             self.rejected += 1
             return False
         s = self.settings
@@ -106,43 +112,72 @@ class MemberRate:
         if self._f0 is None:
             self._f0 = fx
         fc = fx - self._f0
-        self._s += np.array([1.0, fc, fc * fc, x, fc * x, x * x])
-        self._q += np.array([fc**3, fc**4, fc * fc * x])
+        z = np.array([fc, 1.0, float(d_rate), fc * fc])
+        self._zz += np.outer(z, z)
+        self._zx += z * x
+        self._xx += x * x
         self.points += 1
         return True
 
-    def _fit(self) -> tuple[float, float, float]:
-        """(a, sd of a, residual RMS of x) of the data alone; nan where too few points."""
-        n, sf, sff, sx, sfx, sxx = self._s
-        if n < max(self.settings.min_points, 3):
-            return math.nan, math.nan, math.nan
-        vf = sff - sf * sf / n
-        if not vf > 0.0:
-            return math.nan, math.nan, math.nan
-        a = (sfx - sf * sx / n) / vf
-        c = (sx - a * sf) / n
-        rss = sxx - 2 * a * sfx - 2 * c * sx + a * a * sff + 2 * a * c * sf + n * c * c
-        s2 = max(rss, 0.0) / (n - 2)
-        return a, math.sqrt(s2 / vf * self.settings.correlation), math.sqrt(s2)
-
-    def curvature_t(self) -> float:
-        """The t statistic of a quadratic term, x = a F + b F^2 + c (its standard error inflated
-        by ``correlation``): a progressive member (or a gap's kink) bends the line."""
-        n, sf, sff, sx, sfx, sxx = self._s
-        sf3, sf4, sffx = self._q
-        if n < max(self.settings.min_points, 4):
-            return math.nan
-        A = np.array([[n, sf, sff], [sf, sff, sf3], [sff, sf3, sf4]])
-        y = np.array([sx, sfx, sffx])
+    def _solve(self, k: int) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """The least-squares fit on the first k regressors: (coefficients, their covariance
+        with the correlation inflation, residual variance); None where too few points or
+        singular."""
+        n = self._zz[1, 1]
+        if n < max(self.settings.min_points, k + 1):
+            return None
+        A, y = self._zz[:k, :k], self._zx[:k]
+        if not abs(np.linalg.det(A / np.outer(np.sqrt(np.diag(A)), np.sqrt(np.diag(A))))) > 1e-12:
+            return None
         try:
             beta = np.linalg.solve(A, y)
             Ai = np.linalg.inv(A)
         except np.linalg.LinAlgError:
+            return None
+        rss = self._xx - 2.0 * beta @ y + beta @ A @ beta
+        s2 = max(float(rss), 0.0) / (n - k)
+        return beta, Ai * s2 * self.settings.correlation, s2
+
+    def _rate_varies(self) -> bool:
+        """The drive's rate has varied enough (sd above ``rate_spread``) to be a regressor."""
+        n = self._zz[1, 1]
+        if n < 2:
+            return False
+        var = self._zz[2, 2] / n - (self._zz[1, 2] / n) ** 2
+        return bool(var > self.settings.rate_spread**2)
+
+    def _fit(self) -> tuple[float, float, float]:
+        """(a, sd of a, residual RMS of x) of the data alone; nan where too few points. With the
+        drive's rate as a regressor where it varies, without it where it does not."""
+        fit = self._solve(3) if self._rate_varies() else None
+        if fit is None:
+            fit = self._solve(2)
+        if fit is None:
+            return math.nan, math.nan, math.nan
+        beta, cov, s2 = fit
+        return float(beta[0]), float(math.sqrt(cov[0, 0])), float(math.sqrt(s2))
+
+    def curvature_t(self) -> float:
+        """The t statistic of a quadratic term, x = a F + b F^2 + c + e v (its standard error
+        inflated by ``correlation``): a progressive member (or a gap's kink) bends the line."""
+        A = self._zz
+        if self._rate_varies() and self._solve(3) is not None:
+            idx = [0, 1, 2, 3]
+        else:
+            idx = [0, 1, 3]
+        sub = self._zz[np.ix_(idx, idx)], self._zx[idx]
+        n = A[1, 1]
+        if n < max(self.settings.min_points, len(idx) + 1):
             return math.nan
-        rss = sxx - 2.0 * beta @ y + beta @ A @ beta
-        s2 = max(float(rss), 0.0) / (n - 3)
-        var_b = s2 * Ai[2, 2] * self.settings.correlation
-        return float(beta[2] / math.sqrt(var_b)) if var_b > 0.0 else math.nan
+        try:
+            beta = np.linalg.solve(sub[0], sub[1])
+            Ai = np.linalg.inv(sub[0])
+        except np.linalg.LinAlgError:
+            return math.nan
+        rss = self._xx - 2.0 * beta @ sub[1] + beta @ sub[0] @ beta
+        s2 = max(float(rss), 0.0) / (n - len(idx))
+        var_b = s2 * Ai[-1, -1] * self.settings.correlation
+        return float(beta[-1] / math.sqrt(var_b)) if var_b > 0.0 else math.nan
 
     @property
     def misfit(self) -> bool:

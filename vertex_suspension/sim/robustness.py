@@ -308,13 +308,14 @@ def learned_rate(model: CornerModel, rec, est: list, settings: MemberRateSetting
     lt = np.asarray(rec.load_cell_t, float)
     lf = np.asarray(rec.load_cell_force, float)
     d_in = np.interp(lt + lag, rec.actuator_t, rec.actuator_d)
+    v_in = np.interp(lt + lag, rec.actuator_t, rec.actuator_velocity)
     j = 0
     out, misfit = [], np.zeros(len(est), bool)
     for n, e in enumerate(est):
         while j < lt.size and lt[j] + lag <= e.t:
             k = int(np.searchsorted(te, lt[j], side="right")) - 1
             if k >= 0:
-                mr.push(lt[j], lf[j], th[k], d_in[j])
+                mr.push(lt[j], lf[j], th[k], d_in[j], v_in[j])
             j += 1
         u, su = mr.estimate()
         misfit[n] = mr.misfit
