@@ -48,7 +48,7 @@ def test_the_rate_of_the_truth_is_learned_from_one_impulse_or_sweep(config, trut
 
 
 def test_a_progressive_member_is_rejected_as_not_linear(config):
-    assert _learn(R.Case("compliance", "sweep", "fr"), config).misfit
+    assert _learn(R.Case("compliance", "impulse", "fr"), config).misfit
 
 
 def test_at_rest_the_prior_is_all_there_is(config):
