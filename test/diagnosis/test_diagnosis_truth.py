@@ -13,8 +13,8 @@ from vertex_suspension.diagnosis import candidates as C
 from vertex_suspension.diagnosis import generate as G
 from vertex_suspension.diagnosis import verdict as V
 from vertex_suspension.diagnosis.data import hold_out_sweep_tail
-from vertex_suspension.diagnosis.engine import (Fit, _plausibility, _prune, bic_gain, diagnose, library,
-                                                reference_shares, worse_channels)
+from vertex_suspension.diagnosis.engine import (Fit, _jointly_null, _plausibility, _prune, bic_gain, diagnose,
+                                                library, own_channel_score, reference_shares, worse_channels)
 from vertex_suspension.diagnosis.fit import FitState, lockstep_lm
 from vertex_suspension.diagnosis.model import Evaluator
 from vertex_suspension.model.elements import ForceElement
@@ -225,6 +225,71 @@ def test_a_parameter_zero_within_two_sigma_drops_out(fr):
     assert sel == ["load_cell_offset"]
     assert [d["parameter"] for d in dropped] == ["load_cell_drift.rate"]
     assert cur.train.x[pr.names.index("load_cell_offset.offset")] == pytest.approx(45.0, abs=3.0)
+
+
+
+def test_an_addition_counts_only_the_channels_the_added_effect_acts_on():
+    """A joint fit re-fits the effects already selected: a load-cell offset (which reaches the
+    sweep only) that lets a caster geometry fit the impulse runs better gains there through the
+    geometry, not by itself. Only the gain where the new effect acts counts, with the BIC
+    penalty of those channels' effective samples."""
+    class _Ev:
+        def blocks(self):
+            return [("sweep", 100), ("run", 200), ("drive", 100)]
+    ref = [np.ones(100), np.ones(200), np.ones(100)]
+    shares = np.array([0.05, 0.5, 1.0])
+    c = Fit(("geometry", "load_cell_offset"), None, channel_gain={"sweep": 27.0, "impulse": 170.0, "drive": 0.02})
+    got = own_channel_score(_Ev(), ref, c, {"sweep"}, 1, shares)
+    assert got == pytest.approx(27.0 - np.log(5.0))
+    assert own_channel_score(_Ev(), ref, c, {"sweep", "impulse"}, 1, shares) == pytest.approx(197.0 - np.log(105.0))
+    assert own_channel_score(_Ev(), ref, c, set(), 1, shares) == -np.inf     # acts nowhere: no evidence
+
+
+def test_effects_zero_one_by_one_but_not_together_stay():
+    """Two size parameters each within 2 sigma of their null, but strongly anti-correlated (a
+    friction level per direction beside a confounded effect): jointly far from the null (Wald),
+    so the effect is not dropped whole; uncorrelated, they are jointly null."""
+    pr = type("P", (), {"null": np.zeros(2)})()
+    st = type("S", (), {"x": np.array([1.5, 1.5]), "problem": pr})()
+    corr = np.array([[1.0, -0.9], [-0.9, 1.0]])
+    assert not _jointly_null(st, corr, [0, 1])          # W = 45
+    assert _jointly_null(st, np.eye(2), [0, 1])          # W = 4.5 < 6.2 (95.45 %, 2 dof)
+    st.x = np.array([1.9, 0.0])
+    assert _jointly_null(st, np.eye(2)[:1, :1], [0])     # one parameter: the 2-sigma rule itself
+
+
+def test_a_real_second_sensor_error_is_still_added(fr):
+    """A load-cell gain and offset error together (sweep channel only, to stay fast): the offset
+    enters as the second effect, significant beside the gain held at its fit and in the channel
+    it acts on, and is recovered within 2 sigma."""
+    hold = G.Protocol(sweep_period=20.0, impulse_angles_deg=())
+    eff = [("load_cell_scale", {"scale": 0.05}), ("load_cell_offset", {"offset": 45.0})]
+    tr, ho = G.generate(fr, eff, SWEEP, seed=41), G.generate(fr, eff, hold, seed=42)
+    d = diagnose(fr, tr, ho, effects=["load_cell_scale", "load_cell_offset", "load_cell_drift"], progress=False)
+    assert d.selected == ["load_cell_scale", "load_cell_offset"]
+    tried = next(r for r in d.rounds if "tried" in r)
+    row = next(t for t in tried["tried"] if t["candidate"] == "load_cell_offset")
+    assert row["acts_on"] == ["sweep"] and row["score_beside_the_selection_held"] > 25.0
+    pr = d.final.train.problem
+    i = pr.names.index("load_cell_offset.offset")
+    assert abs(d.final.train.x[i] - 45.0) <= 2.0 * np.sqrt(d.final.cov[i, i])
+
+
+def test_a_pruned_parameter_is_scored_with_the_sigma_it_was_dropped_with(fr):
+    """sigma_check: a caster-bar length factor fixed at its null by the pruning covers the truth
+    when the truth lies within 2 of the sigma it had when it was dropped."""
+    from types import SimpleNamespace
+    names = ["geometry.f_swingarm", "geometry.f_over_wheel"]
+    pr = SimpleNamespace(names=names)
+    st = SimpleNamespace(problem=pr, x=np.array([0.98, 1.0]), free=np.array([True, False]))
+    final = SimpleNamespace(train=st, cov=np.diag([0.0017 ** 2, np.nan]))
+    d = SimpleNamespace(params=fr, final=final, selected=["geometry"], singles={},
+                        dropped=[{"parameter": "geometry.f_over_wheel", "value": 1.0086, "sigma": 0.0047}])
+    truth = B.truth_values(fr, "geometry", {"pin_offset": -0.0026, "bolt_offset": -0.0032})
+    out = B.sigma_check(d, [("geometry", {"pin_offset": -0.0026, "bolt_offset": -0.0032})])
+    q = out["geometry"]["parameters"]["geometry.f_over_wheel"]
+    assert q["pruned"] and q["sigma"] == 0.0047
+    assert q["covered"] == (abs(1.0 - truth["geometry.f_over_wheel"]) <= 2 * 0.0047)
 
 
 # -- combined effects and the blind test's per-trial function -------------------------------------

@@ -346,10 +346,11 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
                            "gap": _gap(current.holdout.blocks)})
             break
         rest = [n for n in ranking if n not in selected and not singles[n].refused]
-        cands = _rescreen(ev_t, current, rest)[:4]
+        order, acts = _rescreen(ev_t, current, rest, footprint=True)
+        cands = order[:4]
         if not cands:
             break
-        combos = []
+        combos, frozen = [], []
         for n in cands:
             key = tuple(selected + [n])
             pr = ev_t.problem(key)
@@ -360,29 +361,44 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
                         x[pr.names.index(nm)] = sub.train.x[i]
             x = pr.with_nuisance(x, current.train.problem.nuisance(current.train.x))
             combos.append(Fit(key, FitState(pr, x, np.ones(pr.lo.size, bool))))
-        lockstep_lm(ev_t, [c.train for c in combos], max_iter=max(4, max_iter - 4), progress=bar.update)
-        ref = _holdout(ev_t, ev_h, current.holdout, combos, bar, reference=current)
+            # the same addition with the selection held at its fit (the added-variable test):
+            # what the new effect explains by itself, beside the selection as it stands
+            held = np.array([nm.split(".", 1)[0] in selected and pr.kind[i] == -1 for i, nm in enumerate(pr.names)])
+            frozen.append(Fit(key, FitState(pr, x.copy(), ~held)))
+        lockstep_lm(ev_t, [c.train for c in combos + frozen], max_iter=max(4, max_iter - 4), progress=bar.update)
+        ref = _holdout(ev_t, ev_h, current.holdout, combos + frozen, bar, reference=current)
         if ref is not current.holdout:
             current.holdout = ref
         shares = reference_shares(ref.blocks)
         info = []
-        for c in combos:
+        for c, fz in zip(combos, frozen):
             n = c.key[-1]
+            held_score, _ = bic_gain(ref.blocks, fz.holdout.blocks, c.k - current.k, shares)
             # the effects already selected must stay significant beside the new one: the joint
             # model against the new effect alone (its single fit)
             alone = singles[n]
             kept, _ = bic_gain(alone.holdout.blocks, c.holdout.blocks, c.k - alone.k, shares)
             share = 1.0 - c.holdout.cost / max(current.holdout.cost, 1e-300)
+            own = own_channel_score(ev_h, ref.blocks, c, acts.get(n, ()), c.k - current.k, shares)
             why = []
             if c.score <= THRESHOLD:
                 why.append("not significant on its own in the joint fit")
+            elif held_score <= THRESHOLD:
+                why.append(f"not significant beside {' + '.join(selected)} as fitted ({held_score:.0f}): the joint "
+                           f"fit's gain comes from re-fitting {' + '.join(selected)}")
+            elif own <= THRESHOLD:
+                why.append(f"not significant in the channels it acts on ({', '.join(sorted(acts.get(n, ()))) or 'none'}: "
+                           f"{own:.0f}); the joint fit's gain elsewhere comes from re-fitting {' + '.join(selected)}")
             if share < MIN_SHARE:
                 why.append(f"removes only {100 * share:.0f} % of the remaining held-out misfit")
             if c.refused:
                 why.append(c.refused)
             if kept <= THRESHOLD and len(selected) == 1:
                 why.append(f"{' + '.join(selected)} no longer significant beside it ({kept:.0f})")
-            info.append({"candidate": n, "score": float(c.score), "share_of_remaining_misfit": float(share),
+            info.append({"candidate": n, "score": float(c.score), "acts_on": sorted(acts.get(n, ())),
+                         "score_where_it_acts": float(own), "score_beside_the_selection_held": float(held_score),
+                         "channel_gain": dict(c.channel_gain),
+                         "share_of_remaining_misfit": float(share),
                          "selected_still_significant": float(kept), "rejected": why})
         ok = [c for c, i in zip(combos, info) if not i["rejected"]]
         top = max(ok, key=lambda c: c.score) if ok else None
@@ -406,13 +422,37 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
     return d
 
 
-def _rescreen(ev: Evaluator, current: Fit, names: list[str]) -> list[str]:
+ACTS_SHARE = 0.01   #: a candidate acts on a channel holding this share of one of its columns' energy
+
+
+def own_channel_score(ev_h: Evaluator, ref_blocks: Sequence[np.ndarray], c: Fit, channels, k_new: int,
+                      shares: np.ndarray) -> float:
+    """The held-out BIC gain of an addition counted in the channels the added effect acts on
+    only (its Jacobian reaches them): ``sum_{channels} gain - k_new ln N_eff(channels)``. In a
+    joint fit the effects already selected are re-fitted beside the new one, so the joint
+    model can gain in a channel the new effect never reaches (a load-cell offset letting a
+    caster geometry fit the impulse runs better while the offset takes up the sweep's share
+    of that change); that gain is evidence of a trade between the selected effects' channels,
+    not of the new effect."""
+    from .verdict import channel_of
+    channels = set(channels)
+    if not channels:
+        return -np.inf
+    gain = sum(v for ch, v in c.channel_gain.items() if ch in channels)
+    n_eff = sum(f * b.size for (kind, _), b, f in zip(ev_h.blocks(), ref_blocks, shares)
+                if channel_of(kind) in channels)
+    return float(gain - k_new * np.log(max(n_eff, 2.0)))
+
+
+def _rescreen(ev: Evaluator, current: Fit, names: list[str], footprint: bool = False):
     """The remaining candidates ordered by how much of the *current* selection's training
     residual each removes in a bounded linear fit (one batched Jacobian at the current fit):
     the next effect is sought in what is left, not in the nominal model's residual, where a
-    second effect's single fit is masked by the first."""
+    second effect's single fit is masked by the first. ``footprint``: also return, per
+    candidate, the channels it acts on (those holding at least ``ACTS_SHARE`` of the energy
+    of one of its Jacobian columns, parameters and event parameters)."""
     if not names:
-        return []
+        return ([], {}) if footprint else []
     from scipy.optimize import lsq_linear
     key = list(current.key) + names
     union = ev.problem(key)
@@ -438,7 +478,26 @@ def _rescreen(ev: Evaluator, current: Fit, names: list[str]) -> list[str]:
             continue
         sol = lsq_linear(A / sc, -r0, bounds=(lo * sc, hi * sc), method="bvls", max_iter=200)
         gains[n] = c0 - 2.0 * float(sol.cost)
-    return sorted(names, key=lambda n: -gains[n])
+    order = sorted(names, key=lambda n: -gains[n])
+    if not footprint:
+        return order
+    from .verdict import channel_of
+    row_ch = np.concatenate([np.full(b.size, channel_of(kind), dtype=object)
+                             for (kind, _), b in zip(ev.blocks(), blocks0)])
+    acts: dict[str, set[str]] = {}
+    for n in names:
+        own = [i for i, nm in enumerate(union.names) if nm.startswith(n + ".")]
+        found: set[str] = set()
+        for i in own:
+            e = J[:, i] ** 2
+            tot = float(np.sum(e))
+            if not np.isfinite(tot) or tot <= 0:
+                continue
+            for ch in set(row_ch):
+                if float(np.sum(e[row_ch == ch])) >= ACTS_SHARE * tot:
+                    found.add(ch)
+        acts[n] = found
+    return order, acts
 
 
 def _design_notes(train: Dataset, holdout: Dataset) -> list[str]:
@@ -473,36 +532,100 @@ def _plausibility(p: CornerParams, lib: dict[str, Spec], f: Fit) -> None:
 PRUNE_SIGMA = 2.0   #: a size parameter within this many sigma of its null drops out
 
 
+def _vanishes(ev: Evaluator, st: FitState, idx_events: list[int]) -> bool:
+    """Whether an effect whose size parameters sit at their null changes nothing with its event
+    parameters as fitted (one batched evaluation: events as fitted against events at the null).
+    A stiction whose peak is at the null holds no torque whatever its per-run hold says."""
+    from .model import Item
+    from .fit import assemble
+    pr = st.problem
+    x0 = st.x.copy()
+    x0[idx_events] = pr.null[idx_events]
+    parts = ev.evaluate([Item(pr, st.x, True, list(range(ev.R))), Item(pr, x0, True, list(range(ev.R)))])
+    r1, r0 = (np.concatenate(assemble(ev, q)) for q in parts)
+    scale = max(float(np.dot(r1, r1)), 1.0)
+    return bool(np.all(np.isfinite(r1)) and float(np.dot(r1 - r0, r1 - r0)) <= 1e-12 * scale)
+
+
+def _jointly_null(st: FitState, cov: np.ndarray, idx: list[int]) -> bool:
+    """Whether the parameters ``idx`` are jointly at their null within ``PRUNE_SIGMA`` sigma:
+    the Wald statistic ``d' C^-1 d`` below the chi-square quantile (len(idx) degrees of freedom)
+    of the two-sided ``PRUNE_SIGMA`` level (95.45 % at 2 sigma)."""
+    from scipy import stats
+    d = st.x[idx] - st.problem.null[idx]
+    c = cov[np.ix_(idx, idx)]
+    if not np.all(np.isfinite(c)):
+        return True
+    w = float(d @ np.linalg.pinv(c) @ d)
+    level = float(stats.chi2.cdf(PRUNE_SIGMA ** 2, 1))
+    return w < float(stats.chi2.ppf(level, len(idx)))
+
+
 def _prune(ev_t: Evaluator, ev_h: Evaluator, base_h: FitState, current: Fit, selected: list[str], bar,
-           rounds: int = 2) -> tuple[Fit | None, list[str], list[dict]]:
+           rounds: int = 3) -> tuple[Fit | None, list[str], list[dict]]:
     """Parameters of the selection that are zero (at their null) within ``PRUNE_SIGMA`` sigma
-    drop out: fixed at the null, the rest re-fitted and re-scored against the nominal model. An
-    effect whose size parameters all drop out leaves the selection (at its null it changes
-    nothing). Shape parameters (``shape_parameters``) only go with their effect."""
+    drop out: fixed at the null, the rest re-fitted and re-scored against the nominal model.
+    Backward elimination, one effect at a time: when the size parameters of several effects
+    are all within ``PRUNE_SIGMA`` sigma (two confounded effects inflate each other's sigma: a
+    Coulomb friction beside a stiction), only the least significant effect (the smallest
+    largest |value - null| / sigma) leaves in a round and the others are judged again after
+    the re-fit; otherwise every small size parameter is fixed. An effect whose size parameters
+    all drop out leaves the selection, with its event parameters when they then change
+    nothing (``_vanishes``). Shape parameters (``shape_parameters``) only go with their effect."""
     import dataclasses
     dropped: list[dict] = []
     current = dataclasses.replace(current, train=dataclasses.replace(current.train), warnings=list(current.warnings))
     for _ in range(rounds):
         st, pr = current.train, current.train.problem
         cov = covariance(st)
-        fix: list[int] = []
+
+        def sd_of(i):
+            return float(np.sqrt(abs(cov[i, i]))) if np.isfinite(cov[i, i]) else np.inf
+
+        wholes, partial = [], []
         for sp in pr.specs:
             idx = [pr.names.index(f"{sp.name}.{k}") for k in sp.params]
             size = [i for i in idx if pr.names[i].split(".", 1)[1] not in sp.shape and st.free[i]]
-            small = []
-            for i in size:
-                sd = float(np.sqrt(abs(cov[i, i]))) if np.isfinite(cov[i, i]) else np.inf
-                if abs(st.x[i] - pr.null[i]) < PRUNE_SIGMA * sd:
-                    small.append(i)
+            z = {i: abs(st.x[i] - pr.null[i]) / max(sd_of(i), 1e-300) for i in size}
+            small = [i for i in size if z[i] < PRUNE_SIGMA]
             if not small:
                 continue
             sized = [i for i in idx if pr.names[i].split(".", 1)[1] not in sp.shape]
-            whole = len(small) == len(sized) and not [k for k in sp.events if k not in sp.shape]
-            for i in (idx if whole else small):
-                if st.free[i]:
+            if len(small) == len(sized) and len(size) > 1 and not _jointly_null(st, cov, size):
+                # each size within 2 sigma, but not all of them together (a Wald test at the
+                # same level): the least significant one goes first, the rest are judged again
+                partial.append([min(small, key=lambda i: z[i])])
+                continue
+            if len(small) == len(sized):
+                ev_idx = [i for i, nm in enumerate(pr.names)
+                          if nm.startswith(sp.name + ".") and pr.kind[i] >= 0 and st.free[i]]
+                sized_events = [k for k in sp.events if k not in sp.shape]
+                wholes.append((max(z[i] for i in small), sp, idx, ev_idx, bool(sized_events)))
+            else:
+                partial.append(small)
+        fix: list[int] = []
+        if wholes:
+            _, sp, idx, ev_idx, sized_events = min(wholes, key=lambda w: w[0])
+            fix = [i for i in idx if st.free[i]]
+            whole = True
+            if sized_events and ev_idx:
+                trial = st.x.copy()
+                trial[fix] = pr.null[fix]
+                probe = FitState(pr, trial, st.free.copy())
+                whole = _vanishes(ev_t, probe, ev_idx)
+            if whole:
+                fix += ev_idx
+            else:                      # its events still act: only its small sizes are fixed
+                fix = [i for i in fix if pr.names[i].split(".", 1)[1] not in sp.shape]
+            for i in fix:
+                dropped.append({"parameter": pr.names[i], "value": float(st.x[i]),
+                                "sigma": sd_of(i) if np.isfinite(sd_of(i)) else None,
+                                "effect_dropped": bool(whole)})
+        else:
+            for small in partial:
+                for i in small:
                     dropped.append({"parameter": pr.names[i], "value": float(st.x[i]),
-                                    "sigma": float(np.sqrt(abs(cov[i, i]))) if np.isfinite(cov[i, i]) else None,
-                                    "effect_dropped": bool(whole)})
+                                    "sigma": sd_of(i) if np.isfinite(sd_of(i)) else None, "effect_dropped": False})
                     fix.append(i)
         if not fix:
             break
@@ -516,8 +639,9 @@ def _prune(ev_t: Evaluator, ev_h: Evaluator, base_h: FitState, current: Fit, sel
     pr, st = current.train.problem, current.train
     keep = []
     for sp in pr.specs:
-        idx = [pr.names.index(f"{sp.name}.{k}") for k in sp.params if k not in sp.shape]
-        if any(st.free[i] for i in idx) or [k for k in sp.events if k not in sp.shape]:
+        idx = [i for i, nm in enumerate(pr.names) if nm.startswith(sp.name + ".")
+               and nm.split(".", 1)[1].split("[", 1)[0] not in sp.shape]
+        if any(st.free[i] for i in idx):
             keep.append(sp.name)
     selected = [n for n in selected if n in keep]
     return (current if selected else None), selected, dropped
