@@ -245,13 +245,18 @@ def sigma_check(d, truth: Sequence[tuple[str, Mapping]]) -> dict:
         if f is None or f.cov is None:
             continue
         pr, x = f.train.problem, f.train.x
+        # a parameter the pruning fixed at its null (within 2 sigma of it) is reported as "the
+        # null, within 2 sigma": its sigma is the one it had when it was dropped
+        pruned = {q["parameter"]: q for q in (getattr(d, "dropped", None) or [])} if f is d.final else {}
         per = {}
         for nm, tv in want.items():
             if nm not in pr.names:
                 continue
             i = pr.names.index(nm)
             sd = float(np.sqrt(abs(f.cov[i, i]))) if np.isfinite(f.cov[i, i]) else None
-            per[nm] = {"fitted": float(x[i]), "truth": tv, "sigma": sd,
+            if nm in pruned and not f.train.free[i]:
+                sd = pruned[nm]["sigma"]
+            per[nm] = {"fitted": float(x[i]), "truth": tv, "sigma": sd, "pruned": nm in pruned,
                        "z": (abs(float(x[i]) - tv) / sd) if sd else None,
                        "covered": bool(sd is not None and abs(float(x[i]) - tv) <= SIGMA_COVER * sd)}
         out[n] = {"selected": n in d.selected, "parameters": per,
