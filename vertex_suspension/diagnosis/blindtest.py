@@ -110,6 +110,7 @@ def trial(spec: Mapping | Sequence[str], seed: int, settings: Mapping) -> dict:
             "above_threshold": bool(not labels or base_h["gap"] >= DETECTABLE_GAP),
             "where": where_score(d, truth), "sigma": sigma_check(d, truth),
             "ranking": [(n, float(d.singles[n].score)) for n in d.ranking[:4]],
+            "rounds": d.rounds, "dropped": d.dropped,
             "generate_s": t_gen, "diagnose_s": t_diag, **({"_diagnosis": d} if st["keep"] else {})}
 
 
