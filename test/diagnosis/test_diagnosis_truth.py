@@ -275,6 +275,22 @@ def test_a_real_second_sensor_error_is_still_added(fr):
     assert abs(d.final.train.x[i] - 45.0) <= 2.0 * np.sqrt(d.final.cov[i, i])
 
 
+
+def test_a_second_effect_the_data_cannot_tell_from_another_is_not_named(fr):
+    """The same load-cell gain and offset errors, with the payload among the candidates: in a
+    sweep alone a payload's load share and a load-cell offset move the force alike, so their
+    joint scores beside the gain lie within the threshold of each other and neither is named
+    (the round says which were ambiguous)."""
+    hold = G.Protocol(sweep_period=20.0, impulse_angles_deg=())
+    eff = [("load_cell_scale", {"scale": 0.05}), ("load_cell_offset", {"offset": 45.0})]
+    tr, ho = G.generate(fr, eff, SWEEP, seed=41), G.generate(fr, eff, hold, seed=42)
+    d = diagnose(fr, tr, ho, effects=["load_cell_scale", "load_cell_offset", "mass"], progress=False)
+    assert d.selected == ["load_cell_scale"]
+    amb = next(r for r in d.rounds if "tried" in r)
+    assert amb["added"] is None and set(amb["ambiguous"]) == {"load_cell_offset", "mass"}
+    scores = {t["candidate"]: t["score"] for t in amb["tried"]}
+    assert min(scores.values()) > 25.0 and abs(scores["mass"] - scores["load_cell_offset"]) < 25.0
+
 def test_a_pruned_parameter_is_scored_with_the_sigma_it_was_dropped_with(fr):
     """sigma_check: a caster-bar length factor fixed at its null by the pruning covers the truth
     when the truth lies within 2 of the sigma it had when it was dropped."""

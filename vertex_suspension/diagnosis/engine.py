@@ -402,7 +402,18 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
                          "selected_still_significant": float(kept), "rejected": why})
         ok = [c for c, i in zip(combos, info) if not i["rejected"]]
         top = max(ok, key=lambda c: c.score) if ok else None
-        rounds.append({"tried": info, "added": top.key[-1] if top else None})
+        # the addition must be identifiable: no other significant addition (one that worsens
+        # no held-out channel) explains the held-out data as well, within the threshold
+        rivals = [c for c in combos if c is not top and c.score > THRESHOLD and not c.refused]
+        close = [c for c in rivals if top is not None and c.score > top.score - THRESHOLD]
+        entry = {"tried": info, "added": top.key[-1] if top is not None and not close else None}
+        if top is not None and close:
+            entry["ambiguous"] = [top.key[-1]] + [c.key[-1] for c in sorted(close, key=lambda c: -c.score)]
+            entry["why"] = (f"{top.key[-1]} ({top.score:.0f}) is not told apart from "
+                            + ", ".join(f"{c.key[-1]} ({c.score:.0f})" for c in close)
+                            + f" by more than {THRESHOLD:.0f}: no further effect is named")
+            top = None
+        rounds.append(entry)
         if top is None:
             break
         top.cov = covariance(top.train)
