@@ -37,7 +37,7 @@ MIN_SHARE = 0.25          #: an added effect must remove this share of the remai
 MAX_SELECTED = 3
 WORSE_SHARE = 0.05        #: a held-out channel is made worse when its weighted chi-square rises by
                           #: more than THRESHOLD and by more than this share of the reference's
-REMAINING_GAP = 0.5       #: no further effect is sought once the held-out gap is below this
+REMAINING_GAP = 0.5       #: no further effect is sought once every channel's held-out gap is below this
 ROUGH_STARTS = 1          #: random starts (besides the grid's, for candidates that declare
                           #: ``rough = True``)
 
@@ -115,6 +115,13 @@ def _gap(blocks: Sequence[np.ndarray]) -> float:
     """RMS of the standardised residual in excess of the noise (noise units)."""
     z = np.concatenate(blocks)
     return float(np.sqrt(max(np.mean(z**2) - 1.0, 0.0)))
+
+
+def remaining_gaps(ev: Evaluator, blocks: Sequence[np.ndarray]) -> dict[str, float]:
+    """The gap of each channel (noise units), never pooled: a channel that sits below the noise
+    (the drive channel's effect-free RMS is about 0.45) would otherwise hide another's gap."""
+    from .verdict import split_channels
+    return {ch: _gap(bs) for ch, bs in split_channels(ev, blocks).items()}
 
 
 def chi2_blocks(blocks: Sequence[np.ndarray]) -> np.ndarray:
@@ -341,9 +348,10 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
             rounds.append({"added": n, "score": float(f.score)})
             break
     while current is not None and len(selected) < MAX_SELECTED:
-        if _gap(current.holdout.blocks) < REMAINING_GAP:
-            rounds.append({"stopped": "the remaining held-out gap is within the noise",
-                           "gap": _gap(current.holdout.blocks)})
+        left = remaining_gaps(ev_h, current.holdout.blocks)
+        if max(left.values(), default=0.0) < REMAINING_GAP:
+            rounds.append({"stopped": "the remaining held-out gap is within the noise in every channel",
+                           "gap": _gap(current.holdout.blocks), "gap_per_channel": left})
             break
         rest = [n for n in ranking if n not in selected and not singles[n].refused]
         order, acts = _rescreen(ev_t, current, rest, footprint=True)
