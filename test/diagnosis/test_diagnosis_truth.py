@@ -14,7 +14,8 @@ from vertex_suspension.diagnosis import generate as G
 from vertex_suspension.diagnosis import verdict as V
 from vertex_suspension.diagnosis.data import hold_out_sweep_tail
 from vertex_suspension.diagnosis.engine import (Fit, _jointly_null, _plausibility, _prune, bic_gain, diagnose,
-                                                library, own_channel_score, reference_shares, worse_channels)
+                                                library, own_channel_score, reference_shares, remaining_gaps,
+                                                worse_channels)
 from vertex_suspension.diagnosis.fit import FitState, lockstep_lm
 from vertex_suspension.diagnosis.model import Evaluator
 from vertex_suspension.model.elements import ForceElement
@@ -290,6 +291,21 @@ def test_a_second_effect_the_data_cannot_tell_from_another_is_not_named(fr):
     assert amb["added"] is None and set(amb["ambiguous"]) == {"load_cell_offset", "mass"}
     scores = {t["candidate"]: t["score"] for t in amb["tried"]}
     assert min(scores.values()) > 25.0 and abs(scores["mass"] - scores["load_cell_offset"]) < 25.0
+
+
+def test_the_remaining_gap_is_judged_per_channel():
+    """A sweep gap of about 0.7 noise units beside a drive channel below the noise (RMS 0.45):
+    pooled, the gap would read below 0.5 and the search for another effect would stop."""
+    class _Ev:
+        def blocks(self):
+            return [("sweep", 400), ("run", 100), ("drive", 400)]
+    rng = np.random.default_rng(3)
+    blocks = [rng.normal(size=400) * np.sqrt(1.5), rng.normal(size=100), 0.45 * rng.normal(size=400)]
+    left = remaining_gaps(_Ev(), blocks)
+    assert set(left) == {"sweep", "impulse", "drive"}
+    assert left["sweep"] > 0.5 and left["drive"] == 0.0
+    pooled = np.sqrt(max(np.mean(np.concatenate(blocks) ** 2) - 1.0, 0.0))
+    assert pooled < 0.5
 
 def test_a_pruned_parameter_is_scored_with_the_sigma_it_was_dropped_with(fr):
     """sigma_check: a caster-bar length factor fixed at its null by the pruning covers the truth
