@@ -354,11 +354,11 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
                            "gap": _gap(current.holdout.blocks), "gap_per_channel": left})
             break
         rest = [n for n in ranking if n not in selected and not singles[n].refused]
-        order, acts = _rescreen(ev_t, current, rest, footprint=True)
+        order, acts, linear = _rescreen(ev_t, current, rest, footprint=True)
         cands = order[:4]
         if not cands:
             break
-        combos, frozen = [], []
+        combos, alts, frozen = [], [], []
         for n in cands:
             key = tuple(selected + [n])
             pr = ev_t.problem(key)
@@ -369,11 +369,22 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
                         x[pr.names.index(nm)] = sub.train.x[i]
             x = pr.with_nuisance(x, current.train.problem.nuisance(current.train.x))
             combos.append(Fit(key, FitState(pr, x, np.ones(pr.lo.size, bool))))
+            # a second start: the new effect at its linear solution on the current residual (its
+            # single fit took up the whole gap, the first effect's share too, and a joint fit
+            # from there can stall far above the current selection: seen in a blind-test trial,
+            # a payload beside a caster geometry scored -49,000)
+            x_lin = x.copy()
+            for nm, v in linear.get(n, {}).items():
+                if nm in pr.names:
+                    x_lin[pr.names.index(nm)] = v
+            alts.append(Fit(key, FitState(pr, x_lin, np.ones(pr.lo.size, bool))))
             # the same addition with the selection held at its fit (the added-variable test):
             # what the new effect explains by itself, beside the selection as it stands
             held = np.array([nm.split(".", 1)[0] in selected and pr.kind[i] == -1 for i, nm in enumerate(pr.names)])
-            frozen.append(Fit(key, FitState(pr, x.copy(), ~held)))
-        lockstep_lm(ev_t, [c.train for c in combos + frozen], max_iter=max(4, max_iter - 4), progress=bar.update)
+            frozen.append(Fit(key, FitState(pr, x_lin.copy(), ~held)))
+        lockstep_lm(ev_t, [c.train for c in combos + alts + frozen], max_iter=max(4, max_iter - 4),
+                    progress=bar.update)
+        combos = [a if a.train.cost < c.train.cost else c for c, a in zip(combos, alts)]
         ref = _holdout(ev_t, ev_h, current.holdout, combos + frozen, bar, reference=current)
         if ref is not current.holdout:
             current.holdout = ref
@@ -469,9 +480,10 @@ def _rescreen(ev: Evaluator, current: Fit, names: list[str], footprint: bool = F
     the next effect is sought in what is left, not in the nominal model's residual, where a
     second effect's single fit is masked by the first. ``footprint``: also return, per
     candidate, the channels it acts on (those holding at least ``ACTS_SHARE`` of the energy
-    of one of its Jacobian columns, parameters and event parameters)."""
+    of one of its Jacobian columns, parameters and event parameters), and its parameters'
+    bounded linear solution on that residual (a start for the joint fit)."""
     if not names:
-        return ([], {}) if footprint else []
+        return ([], {}, {}) if footprint else []
     from scipy.optimize import lsq_linear
     key = list(current.key) + names
     union = ev.problem(key)
@@ -486,7 +498,7 @@ def _rescreen(ev: Evaluator, current: Fit, names: list[str], footprint: bool = F
     (blocks0, J), = eval_with_jacobian(ev, [st], [x], [True])
     r0 = np.concatenate(blocks0)
     c0 = float(np.dot(r0, r0))
-    gains = {}
+    gains, linear = {}, {}
     for n in names:
         cols = [i for i, nm in enumerate(union.names) if nm.startswith(n + ".") or nm.startswith("run")]
         A = J[:, cols]
@@ -497,6 +509,9 @@ def _rescreen(ev: Evaluator, current: Fit, names: list[str], footprint: bool = F
             continue
         sol = lsq_linear(A / sc, -r0, bounds=(lo * sc, hi * sc), method="bvls", max_iter=200)
         gains[n] = c0 - 2.0 * float(sol.cost)
+        step = sol.x / sc
+        linear[n] = {union.names[c]: float(np.clip(x[c] + d, union.lo[c], union.hi[c]))
+                     for c, d in zip(cols, step) if union.names[c].startswith(n + ".")}
     order = sorted(names, key=lambda n: -gains[n])
     if not footprint:
         return order
@@ -516,7 +531,7 @@ def _rescreen(ev: Evaluator, current: Fit, names: list[str], footprint: bool = F
                 if float(np.sum(e[row_ch == ch])) >= ACTS_SHARE * tot:
                     found.add(ch)
         acts[n] = found
-    return order, acts
+    return order, acts, linear
 
 
 def _design_notes(train: Dataset, holdout: Dataset) -> list[str]:
