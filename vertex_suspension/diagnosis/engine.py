@@ -370,9 +370,8 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
             x = pr.with_nuisance(x, current.train.problem.nuisance(current.train.x))
             combos.append(Fit(key, FitState(pr, x, np.ones(pr.lo.size, bool))))
             # a second start: the new effect at its linear solution on the current residual (its
-            # single fit took up the whole gap, the first effect's share too, and a joint fit
-            # from there can stall far above the current selection: seen in a blind-test trial,
-            # a payload beside a caster geometry scored -49,000)
+            # single fit took up the whole gap, the first effect's share too); the better
+            # training cost of the two starts is kept
             x_lin = x.copy()
             for nm, v in linear.get(n, {}).items():
                 if nm in pr.names:
