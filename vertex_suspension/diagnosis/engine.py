@@ -612,7 +612,7 @@ def _prune(ev_t: Evaluator, ev_h: Evaluator, base_h: FitState, current: Fit, sel
         st, pr = current.train, current.train.problem
         cov = covariance(st)
 
-        def sd_of(i):
+        def sd_of(i, cov=cov):
             return float(np.sqrt(abs(cov[i, i]))) if np.isfinite(cov[i, i]) else np.inf
 
         wholes, partial = [], []
