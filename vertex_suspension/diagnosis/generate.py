@@ -94,6 +94,21 @@ def compiled(model: CornerModel) -> CornerModel:
     return _compiled(model)
 
 
+#: RK4 substeps per 10 ms output sample of a sweep: 2 (5 ms), and 4 (2.5 ms) for a stick-slip
+#: rover. The reset integrator's switching state (4 ms) is not resolved at 5 ms: there the
+#: integration chatters into a sawtooth of about 0.37 s that the converged trajectory does not
+#: have (a 20 s sweep: 9.9 mrad from a 0.25 ms integration at 5 ms, 0.07 mrad at 2.5 ms; Dahl
+#: friction is converged at 5 ms)
+SWEEP_SUBSTEPS = 2
+SWEEP_SUBSTEPS_STICK_SLIP = 4
+
+
+def _sweep_substeps(model: CornerModel) -> int:
+    if any(isinstance(e, injected.ResetIntegratorStiction) for e in model.elements):
+        return SWEEP_SUBSTEPS_STICK_SLIP
+    return SWEEP_SUBSTEPS
+
+
 def _static_stiffness(model: CornerModel, theta: float, d: float) -> float:
     e = 1e-5
     q = [float(model.generalized_force(model.snapshot(np.array(theta + s), 0.0, d, 0.0))) for s in (e, -e)]
@@ -181,7 +196,7 @@ def generate_many(p: CornerParams, effect, jobs: Sequence[tuple[Protocol, int]],
             return np.array([float(x[0]) for x in v]), np.array([float(x[1]) for x in v])
         t_end = max(scs[j].duration for j in sw)
         traj = simulate(compiled(m_lc), Inputs(actuator), np.array([scs[j].theta0 for j in sw]), 0.0, t_end,
-                        dt_out=0.01, substeps=2)
+                        dt_out=0.01, substeps=_sweep_substeps(m_lc))
         for i, j in enumerate(sw):
             pr = jobs[j][0]
             rec = record(m_lc, scs[j], sens, seed=int(rngs[j].integers(1 << 31)),
@@ -227,7 +242,8 @@ def generate(p: CornerParams, effect, protocol: Protocol,
     if protocol.sweep_cycles > 0:
         m_lc = rover(p, effect, True, plugins)
         sc = sweep_scenario(m_lc, protocol.sweep_cycles, protocol.sweep_period, protocol.sweep_range_deg)
-        traj = simulate(compiled(m_lc), sc.inputs, sc.theta0, 0.0, sc.duration, dt_out=0.01, substeps=2)
+        traj = simulate(compiled(m_lc), sc.inputs, sc.theta0, 0.0, sc.duration, dt_out=0.01,
+                        substeps=_sweep_substeps(m_lc))
         rec = record(m_lc, sc, sensors, seed=int(rng.integers(1 << 31)), traj=traj)
         if recordings is not None:
             recordings.append(rec)
