@@ -80,17 +80,28 @@ class LuGreStiction(ForceElement):
         u = np.where(peak > 0.0, -hold / np.where(peak > 0.0, peak, 1.0), 0.0)
         self.z = np.broadcast_to(u, shape).astype(float)
 
-    def advance(self, d_theta: Array, theta_dot: Array) -> None:
-        """Exact LuGre update over a step with a constant rate: the bristle relaxes towards
-        sgn(d_theta) g(w) with the travelled angle |d_theta| as the 'time'."""
+    def step_state(self, z: Array, d_theta: Array, theta_dot: Array) -> Array:
+        """The state after a step from ``z`` (not committed): the exact LuGre update over a step
+        with a constant rate, the bristle relaxing towards sgn(d_theta) g(w) with the travelled
+        angle |d_theta| as the 'time'. Used by :meth:`advance` and, with trial steps, by the
+        drive-input sweep channel (:func:`.model.drive_input_sweep`), which solves for the step
+        that balances the moment."""
         g = self._g(theta_dot)
         target = np.sign(d_theta) * g
         decay = np.exp(-np.abs(d_theta) / np.maximum(self.presliding * g, 1e-15))
-        self.z = np.where(np.isfinite(d_theta), target + (self.z - target) * decay, self.z)
+        return np.where(np.isfinite(d_theta), target + (z - target) * decay, z)
+
+    def advance(self, d_theta: Array, theta_dot: Array) -> None:
+        """Exact LuGre update over a step with a constant rate (:meth:`step_state`)."""
+        self.z = self.step_state(self.z, d_theta, theta_dot)
+
+    def torque_of(self, z: Array) -> Array:
+        """The friction torque [N m, + = up] that state ``z`` applies."""
+        return -np.asarray(self.peak, float) * z
 
     def torque(self) -> Array:
         """The friction torque the current state applies [N m, + = up]."""
-        return -np.asarray(self.peak, float) * self.z
+        return self.torque_of(self.z)
 
     def generalized_force(self, k: Snapshot) -> Array:
         return self.torque() * np.ones_like(np.asarray(k.theta, float))

@@ -323,6 +323,135 @@ def drive_residual(s, nz: dict, d_model: np.ndarray, sensors: Sequence) -> np.nd
     return out
 
 
+# -- the drive-input sweep channel (friction with memory) ------------------------------------------
+#: sub-samples per sweep block at which the drive-input channel solves the moment balance (a
+#: 0.2 s block: 50 ms, against the injected stick-slip's period of about 0.4 s)
+DI_SUBSAMPLES = 4
+#: the trial steps [rad] at which the drive-input channel brackets each sub-sample's balance (from
+#: a tenth of a microradian, far below the bristle's presliding, to 0.5 rad, beyond any slip)
+DI_GRID = np.concatenate([[0.0], np.geomspace(1e-7, 0.5, 40)])
+DI_BISECT = 18         #: bisection steps inside the bracket (its width / 2^18)
+#: noise of a block-mean angle in the drive-input channel: the 13-bit encoder's quantisation
+#: (a stuck arm's reading does not average it down) and the model's floor in quadrature
+DI_ANGLE_SIGMA = float(np.hypot(2.0 * np.pi / 2**13 / np.sqrt(12.0), ANGLE_FLOOR))
+
+
+def supports_drive_input(elements) -> bool:
+    """Whether the stateful elements can be integrated by the drive-input channel: each needs
+    ``step_state(z, d_theta, theta_dot)`` (the state after a trial step, not committed) and
+    ``torque_of(z)`` besides the stateful contract (:mod:`.memory`)."""
+    mem = stateful(elements)
+    return bool(mem) and all(hasattr(e, "step_state") and hasattr(e, "torque_of") for e in mem)
+
+
+def drive_input_path(s, nz: dict, d_nominal: np.ndarray, m: int = DI_SUBSAMPLES) -> dict | None:
+    """The drive-input channel's input for sweep ``s``: the actuator length at ``m`` sub-samples
+    of every block, from the drive-reported block means and slopes, corrected by the nuisances
+    the drive channel profiles out (the power-cycle offset, the lag and the lost motion at a
+    reversal of the member force), fitted once to the nominal model's length ``d_nominal`` (the
+    length at which the nominal member carries the measured force at the measured angle).
+    Blocks without a drive reading take the line between their neighbours. None: no drive
+    stream or too few blocks.
+
+    Returns ``t`` (block time from the first block), ``d``, ``d_dot``, ``theta_dot`` (the
+    block's measured slope) and ``theta_guess`` (the block's angle line), each (blocks, m)
+    flattened, with ``m`` and ``h`` (the sub-sample spacing [s])."""
+    if nz is None or s.n < 3:
+        return None
+    ok = nz["ok"]
+    coef = np.linalg.lstsq(nz["A"], d_nominal[ok] - s.drive[ok], rcond=None)[0]
+    d_blk = np.full(s.n, np.nan)
+    d_blk[ok] = s.drive[ok] + nz["A"] @ coef
+    rate = np.where(ok, s.drive_rate, np.nan)
+    idx = np.flatnonzero(ok)
+    d_blk = np.interp(s.t, s.t[idx], d_blk[idx])
+    rate = np.interp(s.t, s.t[idx], rate[idx])
+    hb = float(np.median(np.diff(s.t)))
+    off = ((np.arange(m) + 0.5) / m - 0.5) * hb
+    t = (s.t - s.t[0])[:, None] + off
+    return {"t": t.ravel(), "d": (d_blk[:, None] + rate[:, None] * off).ravel(),
+            "d_dot": np.repeat(rate, m), "theta_dot": np.repeat(s.theta_dot, m),
+            "theta_guess": (s.theta[:, None] + s.theta_dot[:, None] * off).ravel(),
+            "m": m, "h": hb / m, "coef": coef}
+
+
+def drive_input_equilibrium(model: CornerModel, path: dict, P: int, iters: int = 6):
+    """The memoryless part of the drive-input channel: at every sub-sample the swingarm angle at
+    which ``model`` balances with the actuator at the input length (guarded Newton on theta,
+    the measured block slope for the rate terms; inertia neglected, as in the sweep channel),
+    and the balance's stiffness ``-dQ/dtheta`` there. Arrays (P, samples)."""
+    K = path["t"].size
+    th = np.broadcast_to(path["theta_guess"], (P, K)).copy()
+    d = np.broadcast_to(path["d"], (P, K))
+    dd = np.broadcast_to(path["d_dot"], (P, K))
+    w = np.broadcast_to(path["theta_dot"], (P, K))
+    t = np.broadcast_to(path["t"], (P, K))
+
+    def q(x):
+        return model.generalized_force(model.snapshot(x, w, d, dd, t))
+    with np.errstate(all="ignore"):
+        for _ in range(iters):
+            q0 = q(th)
+            slope = (q(th + 1e-7) - q0) / 1e-7
+            th = th - _guarded_step(q0, slope, None, 1e-3, 0.05)
+        q0 = q(th)
+        k = -(q(th + 1e-7) - q0) / 1e-7
+    return th, k
+
+
+def drive_input_sweep(mem: Sequence, th_eq: np.ndarray, k: np.ndarray, h: float) -> np.ndarray:
+    """The stateful part of the drive-input channel, sample by sample in time order: at each
+    sub-sample the angle step from the previous angle at which the balance's memoryless part,
+    linearised about its equilibrium (``-k (theta - th_eq)``), and the stateful elements' torque
+    after that step (``step_state``, the rate = step / ``h``) sum to zero. A stuck arm therefore
+    stays where it is (the bristle's stiff presliding spring takes the moment) while the drive
+    moves, until the moment exceeds what the friction holds, then slips to the balance with the
+    sliding friction. Of several balances along the way the first (smallest step) is taken: the
+    step is bracketed on ``DI_GRID`` and bisected. The states start at their sweep reset
+    (``reset``) at the first sub-sample's equilibrium. Returns the angles (P, samples); the
+    elements' states end at the last sample."""
+    P, K = th_eq.shape
+    for e in mem:
+        e.reset((P, 1))
+    zs = [np.array(np.broadcast_to(e.z, (P, 1)), float) for e in mem]
+    out = np.empty((P, K))
+    th = th_eq[:, :1].copy()
+
+    def T(step):
+        tot = np.zeros(np.broadcast(th, step).shape)
+        for e, z in zip(mem, zs):
+            tot = tot + e.torque_of(e.step_state(z, step, step / h))
+        return tot
+
+    def H(step, i):
+        return -k[:, i:i + 1] * (th + step - th_eq[:, i:i + 1]) + T(step)
+    with np.errstate(all="ignore"):
+        for i in range(K):
+            sgn = np.sign(H(np.zeros((P, 1)), i))
+            tg = T(sgn * DI_GRID[None, :])
+            hg = sgn * (-k[:, i:i + 1] * (th + sgn * DI_GRID[None, :] - th_eq[:, i:i + 1]) + tg)
+            # > 0 until the balance is passed; a member whose stateful torque is zero at every
+            # trial step (the null) takes the memoryless equilibrium exactly
+            free = np.all(tg == 0.0, axis=1, keepdims=True)
+            past = hg <= 0.0
+            j = np.where(past.any(axis=1), np.argmax(past, axis=1), DI_GRID.size - 1)
+            lo = DI_GRID[np.maximum(j - 1, 0)][:, None]
+            hi = DI_GRID[j][:, None]
+            for _ in range(DI_BISECT):
+                mid = 0.5 * (lo + hi)
+                pos = sgn * H(sgn * mid, i) > 0.0
+                lo, hi = np.where(pos, mid, lo), np.where(pos, hi, mid)
+            step = sgn * 0.5 * (lo + hi)
+            step = np.where(np.isfinite(step), step, 0.0)
+            step = np.where(free, th_eq[:, i:i + 1] - th, step)
+            zs = [e.step_state(z, step, step / h) for e, z in zip(mem, zs)]
+            th = np.where(free, th_eq[:, i:i + 1], th + step)
+            out[:, i] = th[:, 0]
+    for e, z in zip(mem, zs):
+        e.z = z
+    return out
+
+
 class Evaluator:
     """Residuals of the nominal model + candidates on one dataset (training or held-out)."""
 
@@ -356,6 +485,8 @@ class Evaluator:
                     d_nom = self._drive_length(self.m_lc, 0, s.theta[None], s.theta_dot[None], s.force[None],
                                                pre["phi"][None], s.t[None] - s.t[0])[0]
                     pre["drive"]["lag_term"] = drive_lag_term(s, pre["drive"], d_nom)
+                    pre["drive_input"] = drive_input_path(s, pre["drive"], d_nom)
+                    pre["angle_sigma"] = DI_ANGLE_SIGMA
         self.runs = []
         for r in data.impulses:
             m = self.dyn_model(r)
@@ -563,6 +694,43 @@ class Evaluator:
                     per_drive[b].append(rd[b])
         return ([np.concatenate(x) for x in per_item],
                 [np.concatenate(x) if x else np.zeros(0) for x in per_drive])
+
+    # -- the drive-input sweep channel ------------------------------------------------------
+    def drive_input(self, problem: Problem, x: np.ndarray) -> list[dict] | None:
+        """The drive-input sweep channel of every sweep with a drive stream (None: none has
+        one): the drive's length is the input (:func:`drive_input_path`), the swingarm angle
+        and the member force are outputs, the memoryless elements balanced at each sub-sample
+        (:func:`drive_input_equilibrium`) and the stateful ones integrated sample by sample in
+        time order (:func:`drive_input_sweep`). Per sweep: ``angle`` = (measured - predicted
+        block-mean angle) / the block's angle noise, ``force`` = (predicted - measured
+        load-cell force) / the block's force noise (the sweep channel's sign), ``theta`` the
+        predicted sub-sample angles. Force candidates only: sensor maps are not applied
+        (a problem holding one is refused), event parameters take their null."""
+        if any(s.sensor for s in problem.specs):
+            raise ValueError("the drive-input channel takes no sensor candidates")
+        v = problem.candidate_values(x)
+        v = {n: {k: (a if np.ndim(a) == 0 else self.library[n].events[k][0]) for k, a in d.items()}
+             for n, d in v.items()}
+        elems = self._elements(self.p_lc, [v], (1, 1), None)
+        forces, _ = self._split(elems)
+        if stateful(forces) and not supports_drive_input(forces):
+            raise ValueError("a stateful element without step_state / torque_of cannot be integrated here")
+        mem = stateful(forces)
+        model = CornerModel(self.p_lc, extra=[e for e in forces if e not in mem])
+        n_extra = len(forces) - len(mem)
+        out = []
+        for s, pre in zip(self.data.sweeps, self.sweeps):
+            if pre.get("drive_input") is None:
+                continue
+            path = pre["drive_input"]
+            th_eq, k = drive_input_equilibrium(model, path, 1)
+            th = drive_input_sweep(mem, th_eq, k, path["h"]) if mem else th_eq
+            snap = model.snapshot(th, path["theta_dot"], path["d"], path["d_dot"], path["t"])
+            f = -member_force(model, snap, n_extra)
+            m = path["m"]
+            out.append({"angle": (s.theta - th.reshape(-1, m).mean(axis=1)) / pre["angle_sigma"],
+                        "force": (f.reshape(-1, m).mean(axis=1) - s.force) / s.sigma, "theta": th[0]})
+        return out if out else None
 
     def _dyn_group(self, members: list[tuple["Evaluator", Item, int]], load_cell: bool) -> list[np.ndarray]:
         """One batched integration of impulse runs ``(evaluator, item, run)``: this evaluator's
