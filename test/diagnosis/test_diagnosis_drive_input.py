@@ -123,3 +123,46 @@ def test_candidate_in_the_drive_input_channel_shrinks_the_stiction_misfit(fr, st
     assert _rms(base_h["angle"]) > 5.0                          # the held-back arm: a clear angle gap
     assert _rms(fit_h["angle"]) < 0.9 * _rms(base_h["angle"])
     assert _rms(fit_h["force"]) < 0.9 * _rms(base_h["force"])
+
+
+def test_stateful_candidate_removes_most_of_a_slow_sweeps_stiction_gap(fr):
+    """SYNTHETIC 60 s sweep (the blind test's training sweep, no impulse runs) of the
+    reset-integrator rover, integrated to convergence: below the speed at which the injected law
+    lets go of its hold (about 75 mrad/s at 300 N m; this sweep peaks near 41 mrad/s) it holds
+    the arm back at its breakaway level, a hysteresis the LuGre candidate describes. Fitted in
+    the sweep channel on the first two thirds of the sweep (in time), it removes at least 70 %
+    of the gap of the last third, which it has not seen, and its peak lies near the breakaway.
+    (The candidate alone against the nominal model: the selection among all candidates is the
+    engine's, measured in docs section 5c.)"""
+    from scipy.optimize import least_squares
+
+    from vertex_suspension.diagnosis.data import Dataset
+
+    d = G.generate(fr, ("stiction", {"breakaway": 280.0}), G.Protocol(impulse_angles_deg=()), seed=41)
+    s = d.sweeps[0]
+    assert s.synthetic and np.max(np.abs(s.theta_dot)) < 0.06
+    cut = s.t[0] + 2.0 / 3.0 * (s.t[-1] - s.t[0])
+    lib = library(["stiction"])
+    ev_t = Evaluator(fr, Dataset([s.part(s.t <= cut, "first two thirds")], []), lib)
+    ev_h = Evaluator(fr, Dataset([s.part(s.t > cut, "last third")], []), lib)
+    pr, p0 = ev_t.problem(["stiction"]), ev_t.problem([])
+    names = [pr.names.index(f"stiction.{k}") for k in ("peak", "ratio", "velocity")]
+
+    def xs(v):
+        x = pr.null.copy()
+        x[names] = v
+        return x
+
+    def res(ev, problem, x):
+        return ev.evaluate([Item(problem, x, True, [])])[0]["qs"]
+
+    def gap(z):
+        return float(np.sqrt(max(np.mean(z**2) - 1.0, 0.0)))
+    lo, hi = [pr.lo[i] for i in names], [pr.hi[i] for i in names]
+    best = min((least_squares(lambda v: res(ev_t, pr, xs(v)), x0, bounds=(lo, hi), diff_step=1e-3, max_nfev=30)
+                for x0 in ([200.0, 0.3, 0.05], [400.0, 0.5, 0.1])), key=lambda r: r.cost)
+    g0 = gap(res(ev_h, p0, p0.null.copy()))
+    g1 = gap(res(ev_h, pr, xs(best.x)))
+    assert g0 > 20.0                                            # a clear held-out gap to remove
+    assert g1 < 0.3 * g0, (g0, g1)
+    assert 200.0 < best.x[0] < 400.0
