@@ -166,3 +166,17 @@ def test_stateful_candidate_removes_most_of_a_slow_sweeps_stiction_gap(fr):
     assert g0 > 20.0                                            # a clear held-out gap to remove
     assert g1 < 0.3 * g0, (g0, g1)
     assert 200.0 < best.x[0] < 400.0
+
+
+def test_stiction_holds_go_with_the_peak(fr):
+    """A holding torque is capped at the peak, so at a zero peak the candidate applies no torque
+    whatever its holds: the holds are declared shape parameters, so that an effect whose peak
+    drops out (within 2 sigma of zero) leaves the selection instead of staying as the nominal
+    model under the effect's name."""
+    from vertex_suspension.diagnosis.model import Spec
+
+    e = LuGreStiction(fr, peak=np.array([0.0, 0.0]), hold=np.array([80.0, -20.0]))
+    e.advance(np.array([1e-4, -2e-4]), np.array([0.01, -0.02]))
+    assert np.all(e.torque() == 0.0)
+    spec = Spec.of("stiction", LuGreStiction)
+    assert "hold" in spec.events and "hold" in spec.shape and "peak" not in spec.shape

@@ -52,7 +52,9 @@ class LuGreStiction(ForceElement):
     parameters = {"peak": (0.0, 0.0, 600.0), "ratio": (0.0, 0.0, 0.5), "velocity": (0.01, 0.001, 0.1)}
     event_parameters = {"hold": (0.0, -600.0, 600.0)}
     units = {"peak": "N m", "ratio": "-", "velocity": "rad/s", "hold": "N m"}
-    shape_parameters = ("ratio", "velocity")
+    #: the holding torques only act through the peak (a hold is capped at it): with the peak
+    #: pruned to zero the effect is gone, so they go with it and do not keep it selected
+    shape_parameters = ("ratio", "velocity", "hold")
     plausible = {"peak": (0.0, 500.0)}
     presliding = 0.001        #: rad, bristle deflection at the breakaway torque
 
