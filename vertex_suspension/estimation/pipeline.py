@@ -115,6 +115,13 @@ class PipelineSettings:
     held_drive: float = 1.05 * ENCODER_LSB     #: rad
     held_drive_rel: float = 0.15
     held_drive_within: int = 14
+    #: after a value the drive (or the data's line where the drive moves the arm) called held was
+    #: taken as real by the lock-out guard (the arm did stay while the drive moved: held by a
+    #: load the model does not carry, stiction, a pin gap, an obstacle), the drive's witness and
+    #: the driven line's smaller margin are off for this long [s], the arm not being seen to
+    #: follow the drive (measured on SYNTHETIC truths with stick-slip and a pin gap, no
+    #: glitches: without it a stuck arm loses a lock-out's samples at every stick). 0: off
+    held_drive_backoff: float = 3.0      #: s
     #: the corner filter's veto of the glitch filter: a sample the glitch filter flags is used
     #: after all when the filter's prediction (state and covariance predicted to its time) has it
     #: within ``glitch_veto`` in normalised innovation squared and within ``glitch_veto_max`` of
@@ -174,6 +181,8 @@ class CornerPipeline:
         self._hold: float | None = None        # the value being rejected as held
         self._hold_n = 0
         self._hold_free: float | None = None   # a value the lock-out guard let through
+        self._hold_driven = False              # the drive was a witness of the current hold
+        self._drive_off_until = -math.inf      # the drive's witness off until then (held_drive_backoff)
         self._run_rate = 0.0                   # _rate_low() when the current value first came
         self._run_state: tuple | None = None   # the filter's (t, x, P) then
         self._used_run = 0                     # encoder samples used in a row
@@ -348,6 +357,10 @@ class CornerPipeline:
                     self._hold_n += 1
                     return "rejected:held value"
                 self.counts["encoder:held value taken as real (lock-out guard)"] += 1
+                if self._hold_driven and s.held_drive_backoff > 0.0:
+                    # the arm stayed while the drive moved: held by a load; the drive is no witness now
+                    self._drive_off_until = t + s.held_drive_backoff
+                    self.counts["encoder:drive's witness off (arm held while the drive moved)"] += 1
                 self._hold_free, self._hold = self._hold, None
                 return ""
             self._hold = None
@@ -391,6 +404,10 @@ class CornerPipeline:
         t_new = raw[-1][0]
         by_rate = rep <= s.held_within and self._run_rate * (t_new - raw[first][0]) > s.held_motion
         by_trend = False
+        # the drive as a witness (its own, or the line's smaller margin) unless an arm held while
+        # the drive moved was seen lately (``held_drive_backoff``)
+        drive_ok = t >= self._drive_off_until
+        driven = False                       # the decision rests on the arm following the drive
         if not by_rate and self._run_trend is None and self._run_used:
             self._run_trend = self._trend(self._run_used)     # fitted once per run, when first needed
             self._run_used = ()
@@ -406,11 +423,12 @@ class CornerPipeline:
             # the smaller margin and the shorter line only where the drive moves the arm the line's
             # way (a driven arm keeps moving; a free one, settling after an impulse, may stop or
             # turn at any sample)
+            free = dev > max(s.held_trend_free, s.held_trend) and n >= s.held_fit
             by_trend = dev > s.held_trend and (
-                (dev > max(s.held_trend_free, s.held_trend) and n >= s.held_fit)
-                or self._driven_run(raw[first][0], t_new, x, line - x))
+                free or (drive_ok and self._driven_run(raw[first][0], t_new, x, line - x)))
+            driven = by_trend and not free
         by_drive, drive = False, 0.0
-        if not (by_rate or by_trend) and s.held_drive > 0.0 and rep <= s.held_drive_within:
+        if not (by_rate or by_trend) and s.held_drive > 0.0 and rep <= s.held_drive_within and drive_ok:
             # the drive's witness: through the kinematics, the drive has moved the arm by more
             # than ``held_drive`` (less ``held_drive_rel`` of it) from the value's first sample to
             # this one (not to the newest: this sample's own reading must be off), so the reading
@@ -422,6 +440,7 @@ class CornerPipeline:
                 tm, xm, slope, sxx, scale, n = tr
                 line = xm + slope * (t_new - tm)
                 by_drive = (line - x) * drive > 0.0      # the data's line does not say otherwise
+            driven = by_drive
         if not (by_rate or by_trend or by_drive):
             return ""
         # and the filter as it was before the value came, predicted to the newest sample (its
@@ -451,10 +470,11 @@ class CornerPipeline:
             # ``held_trend`` over the run (a driven arm), and the model's prediction is within two
             # of its sigmas of the line (no contradiction)
             psd = math.sqrt(max(float(pred[1][0, 0]), 0.0))
-            if (scale > s.held_straight or abs(px - line) > 2.0 * psd
+            if (scale > s.held_straight or abs(px - line) > 2.0 * psd or not drive_ok
                     or not self._driven_run(raw[first][0], t_new, x, line - x)):
                 return ""
-        self._hold, self._hold_n = x, 1
+            driven = True
+        self._hold, self._hold_n, self._hold_driven = x, 1, driven
         self.counts["encoder:held value found by " + (
             "the filter's rate" if by_rate else "the data's trend" if by_trend else "the drive's motion")] += 1
         return "rejected:held value"
