@@ -124,8 +124,8 @@ class PipelineSettings:
     held_drive_backoff: float = 3.0      #: s
     #: the drive is a witness only where the data's line before the value moved the arm the
     #: drive's way by at least this share of what the drive, through the kinematics, implied over
-    #: the line's span (the arm seen following the drive; a stuck arm, one at a reversal or in a
-    #: pin gap is not). 0: off
+    #: the line's span (the arm seen following the drive; an arm stuck at rest or at a reversal is
+    #: not; one that stops while it was following, as in a pin gap, still is). 0: off
     held_drive_follow: float = 0.5
     #: the corner filter's veto of the glitch filter: a sample the glitch filter flags is used
     #: after all when the filter's prediction (state and covariance predicted to its time) has it
@@ -448,12 +448,12 @@ class CornerPipeline:
                 if by_drive and s.held_drive_follow > 0.0:
                     # and the arm was seen following the drive the same way before the value came
                     # (the line's motion over its span at least held_drive_follow of the drive's
-                    # there): an arm held by a load (stuck at rest, at a reversal, in a pin gap)
-                    # is not
+                    # there): an arm held by a load (stuck at rest, stuck at a reversal) is not
                     half = math.sqrt(3.0 * sxx / n)
                     before = self._drive_motion(tm - half, tm + half, x)
                     seen = slope * 2.0 * half
-                    by_drive = before * drive > 0.0 and seen * before > 0.0 and abs(seen) >= s.held_drive_follow * abs(before)
+                    by_drive = (before * drive > 0.0 and seen * before > 0.0
+                                and abs(seen) >= s.held_drive_follow * abs(before))
             elif by_drive and s.held_drive_follow > 0.0:
                 by_drive = False                 # no line before the value: the arm not seen following
             driven = by_drive
