@@ -37,6 +37,27 @@ import numpy as np
 ENCODER_LSB = 2.0 * np.pi / 2**13   #: 13-bit absolute encoder resolution [rad]
 
 
+def line_fit(samples, max_gap: float, floor: float) -> tuple[float, float, float, float, float] | None:
+    """The least-squares line through ``samples`` ((time, value) pairs): (mean time, mean value,
+    slope, sum of squared time deviations, residual scale, at least ``floor``); None when two
+    samples in a row are more than ``max_gap`` apart or the times do not spread. One home for the
+    held-value gates' trend (this module's actuator gate and the encoder's in the pipeline)."""
+    n = len(samples)
+    ts = [a for a, _ in samples]
+    for a, b in zip(ts, ts[1:]):
+        if b - a > max_gap:
+            return None
+    xs = [b for _, b in samples]
+    tm = sum(ts) / n
+    xm = sum(xs) / n
+    sxx = sum((a - tm) ** 2 for a in ts)
+    if sxx <= 0.0:
+        return None
+    slope = sum((a - tm) * (b - xm) for a, b in zip(ts, xs)) / sxx
+    ssr = sum((b - xm - slope * (a - tm)) ** 2 for a, b in zip(ts, xs))
+    return tm, xm, slope, sxx, max(math.sqrt(ssr / max(n - 2, 1)), floor)
+
+
 class Released(NamedTuple):
     t: float
     x: float
@@ -695,19 +716,10 @@ class CausalOutlierGate:
         n = len(pre)
         if n < self.held_fit or t - pre[-1][0] > self.held_span:
             return False
-        ts = [a for a, _ in pre]
-        for a, b in zip(ts, ts[1:]):
-            if b - a > self.max_gap:
-                return False
-        xs = [b for _, b in pre]
-        tm = sum(ts) / n
-        xm = sum(xs) / n
-        sxx = sum((a - tm) ** 2 for a in ts)
-        if sxx <= 0.0:
+        fit = line_fit(pre, self.max_gap, self.resolution / math.sqrt(12.0))
+        if fit is None:
             return False
-        slope = sum((a - tm) * (b - xm) for a, b in zip(ts, xs)) / sxx
-        ssr = sum((b - xm - slope * (a - tm)) ** 2 for a, b in zip(ts, xs))
-        scale = max(math.sqrt(ssr / max(n - 2, 1)), self.resolution / math.sqrt(12.0))
+        tm, xm, slope, sxx, scale = fit
         sd = scale * math.sqrt(1.0 / n + (t - tm) ** 2 / sxx)
         if abs(xm + slope * (t - tm) - x) - 2.0 * sd <= self.held:
             return False

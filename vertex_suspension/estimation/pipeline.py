@@ -34,7 +34,7 @@ import numpy as np
 
 from ..model.dynamics import CornerModel
 from .corner import CornerEstimate, CornerEstimator, EstimatorSettings
-from .glitch import ENCODER_LSB, HeldWhileDriven, StuckDetector, make_channel_guard, make_glitch_filter
+from .glitch import ENCODER_LSB, HeldWhileDriven, StuckDetector, line_fit, make_channel_guard, make_glitch_filter
 from .monitor import CornerMonitor, MonitorSettings
 
 
@@ -534,20 +534,8 @@ class CornerPipeline:
         n = len(used)
         if s.held_trend <= 0.0 or n < max(min(s.held_fit_min, s.held_fit), 3):
             return None
-        ts = [a for a, _ in used]
-        for a, b in zip(ts, ts[1:]):
-            if b - a > 0.06:
-                return None
-        xs = [b for _, b in used]
-        tm = sum(ts) / n
-        xm = sum(xs) / n
-        sxx = sum((a - tm) ** 2 for a in ts)
-        if sxx <= 0.0:
-            return None
-        slope = sum((a - tm) * (b - xm) for a, b in zip(ts, xs)) / sxx
-        ssr = sum((b - xm - slope * (a - tm)) ** 2 for a, b in zip(ts, xs))
-        scale = max(math.sqrt(ssr / max(n - 2, 1)), ENCODER_LSB / math.sqrt(12.0))
-        return tm, xm, slope, sxx, scale, n
+        fit = line_fit(used, 0.06, ENCODER_LSB / math.sqrt(12.0))
+        return None if fit is None else (*fit, n)
 
     def _veto(self, t: float, x: float, v: float | None = None) -> bool:
         """The corner filter overrules the glitch filter on the sample (t, x) (counted); where the
