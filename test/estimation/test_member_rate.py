@@ -87,10 +87,10 @@ def test_learned_rate_restores_phi_on_a_softer_member(config):
 
 
 # -- the pin gap's lost motion -------------------------------------------------------------------
-def _pipeline(config, gap: float, backend: str | None = None):
+def _pipeline(config, gap: float, backend: str | None = None, hold: float = 0.0):
     from vertex_suspension.estimation.pipeline import CornerPipeline
-    return CornerPipeline(CornerModel(config.corner("fl")), PipelineSettings(estimator=EstimatorSettings(pin_gap=gap)),
-                          backend)
+    return CornerPipeline(CornerModel(config.corner("fl")),
+                          PipelineSettings(estimator=EstimatorSettings(pin_gap=gap, pin_gap_hold=hold)), backend)
 
 
 def test_the_offset_opens_once_per_member_force_reversal(config):
@@ -113,6 +113,37 @@ def test_the_offset_opens_once_per_member_force_reversal(config):
     assert not off.member_force(2000.0, 1.0) and not off.member_force(-2000.0, 1.0)
 
 
+def test_a_reversal_counts_only_once_it_has_lasted(config):
+    """The pin has two ends: a reversal undone within ``pin_gap_hold`` (an impulse's ringing)
+    leaves the offset's variance alone; one whose every clear reading has the new sign for the
+    hold raises it once."""
+    rec = R.recording(R.Case("clean", "impulse", "fl"))
+    pipe = _pipeline(config, 0.002, hold=0.5)
+    est = pipe.estimator
+    for t, d, v in zip(rec.actuator_t[:50], rec.actuator_d[:50], rec.actuator_velocity[:50]):
+        pipe.push_actuator(t, d, v)
+    for t, th in zip(rec.encoder_t[:40], rec.encoder_theta[:40]):
+        pipe.push_encoder(t, th, None, estimates=False)
+    p0 = float(est.ufilter.P[3, 3])
+    t0 = float(est.t)
+
+    def force(dt: float, f: float) -> bool:
+        est.t = t0 + dt                                 # the filter time the reading is taken at
+        return est.member_force(f, 100.0)
+    assert not force(0.0, 2000.0)                       # the first clear sign
+    assert not force(0.1, -1500.0)                      # reversed ...
+    assert not force(0.4, -1500.0)                      # ... for less than the hold
+    assert not force(0.5, 1500.0)                       # back: the pin is where it was
+    assert not force(0.65, -30.0)                       # inside the band: no sign, no verdict
+    assert not force(0.7, -1500.0)                      # reversed again, the hold starts again
+    assert not force(1.1, -1500.0)
+    assert float(est.ufilter.P[3, 3]) == p0
+    assert force(1.2, -1500.0)                          # lasted 0.5 s: counted once
+    assert float(est.ufilter.P[3, 3]) == pytest.approx(p0 + 0.002**2 / 3.0)
+    assert not force(2.0, -1500.0)
+    assert est.ufilter.counts["pin gap: member force reversed, offset variance raised"] == 1
+
+
 @pytest.mark.slow
 def test_the_pin_gap_is_the_same_on_both_backends(config):
     from vertex_suspension.estimation.backend import numba_available
@@ -121,7 +152,7 @@ def test_the_pin_gap_is_the_same_on_both_backends(config):
     rec = R.recording(R.Case("clean", "impulse", "fl"))
     out = {}
     for b in ("numpy", "numba"):
-        pipe = _pipeline(config, 0.002, b)
+        pipe = _pipeline(config, 0.002, b)           # every reversal counts (hold 0): the raise exercised
         est = []
         from vertex_suspension.estimation.pipeline import ACTUATOR, LOAD_CELL, recording_events
         for t, kind, i in recording_events(rec, 3.0):

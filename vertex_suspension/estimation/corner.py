@@ -75,6 +75,11 @@ class EstimatorSettings:
     #: (:meth:`CornerEstimator.member_force`), and nowhere else.
     pin_gap: float = 0.0
     pin_gap_band: float = 50.0                            #: N; |force| below max(this, 2 sigma): no sign
+    #: s; a reversal counts once the new sign has lasted this long (every clear reading of the
+    #: force since of the new sign). The ringing after an impulse reverses the force for a few
+    #: tenths of a second and brings the pin back to the end the offset was learned at; a load
+    #: that has moved the pin for good stays reversed. 0: every reversal counts at once.
+    pin_gap_hold: float = 0.5
 
     def process_noise(self, dt: float, boost: float = 1.0) -> Array:
         a = np.exp(-dt / self.tau_corr)
@@ -328,6 +333,7 @@ class CornerEstimator:
         self._boost_left = 0
         self._freeze_until = -np.inf
         self._member_sign = 0
+        self._member_new = (0, 0.0)     # a reversal not yet lasted: its sign and since when
         from scipy.stats import chi2
         self._maneuver_threshold = {1: float(chi2.ppf(settings.maneuver_nis, 1)),
                                     2: float(chi2.ppf(settings.maneuver_nis, 2))}
@@ -417,6 +423,7 @@ class CornerEstimator:
         self._boost_left = 0
         self._freeze_until = -np.inf
         self._member_sign = 0
+        self._member_new = (0, 0.0)
 
     def add_encoder(self, t: float, theta: float, velocity: float | None = None) -> bool:
         """Update with an accepted (glitch-filtered) encoder sample; returns whether used."""
@@ -560,7 +567,8 @@ class CornerEstimator:
         """The lost-motion model of the actuator pin (``EstimatorSettings.pin_gap``): given the
         member force's estimate and its one-sigma, raise the offset's variance by pin_gap^2 / 3
         when the force has changed sign since it was last clearly of one sign (|force| above
-        max(``pin_gap_band``, 2 sigma)). Returns whether it did. A no-op without a gap."""
+        max(``pin_gap_band``, 2 sigma)) and every clear reading for ``pin_gap_hold`` since has
+        the new sign. Returns whether it did. A no-op without a gap."""
         s = self.settings
         if s.pin_gap <= 0.0 or not self.initialised or not (math.isfinite(force) and math.isfinite(sigma)):
             return False
@@ -569,8 +577,15 @@ class CornerEstimator:
         sign = 1 if force > 0.0 else -1
         if sign == self._member_sign or self._member_sign == 0:
             self._member_sign = sign
+            self._member_new = (0, 0.0)          # back before the reversal lasted: the pin is where it was
+            return False
+        t = float(self.t) if self.t is not None else 0.0
+        if self._member_new[0] != sign:
+            self._member_new = (sign, t)
+        if t - self._member_new[1] < s.pin_gap_hold:
             return False
         self._member_sign = sign
+        self._member_new = (0, 0.0)
         f = self.ufilter
         P = np.array(f.P, float)
         P[3, 3] += s.pin_gap**2 / 3.0
