@@ -78,8 +78,11 @@ class EstimatorSettings:
     #: s; a reversal counts once the new sign has lasted this long (every clear reading of the
     #: force since of the new sign). The ringing after an impulse reverses the force for a few
     #: tenths of a second and brings the pin back to the end the offset was learned at; a load
-    #: that has moved the pin for good stays reversed. 0: every reversal counts at once.
-    pin_gap_hold: float = 0.5
+    #: that has moved the pin for good stays reversed. 0 (default): every reversal counts at
+    #: once. Measured, not the default: 0.5 s narrows the clean FL impulse but uncovers the GO
+    #: rates and the load share there, which the raise at each reversal happens to cover
+    #: (docs/estimator_robustness.md, section 4.5).
+    pin_gap_hold: float = 0.0
 
     def process_noise(self, dt: float, boost: float = 1.0) -> Array:
         a = np.exp(-dt / self.tau_corr)
