@@ -179,3 +179,58 @@ def test_joint_state_cdr_is_the_typestores():
     msg = T.JointState(header=M.header(T, 5), name=["a", "bb"], position=T.array([1.0, 2.0]),
                        velocity=T.array([]), effort=T.array([]))
     assert bags.joint_state_cdr(5, ["a", "bb"], [1.0, 2.0], [], []) == ts.serialize_cdr(msg, M.JOINT_STATE)
+
+
+def _both_readers(path, monkeypatch):
+    """iter_bag's records and report with its MCAP chunk reader, then with rosbags' own
+    ``AnyReader.messages`` in its place."""
+    out = []
+    for fast in (True, False):
+        with monkeypatch.context() as mp:
+            if not fast:
+                mp.setattr(bags, "_mcap_storages", lambda reader: None)
+            rep = bags.BagReport(str(path))
+            msgs = [(m.topic, m.msgtype, m.log_ns, m.raw) for m in bags.iter_bag(path, report=rep)]
+            out.append((msgs, rep.as_dict()))
+    return out
+
+
+def test_the_chunk_reader_gives_rosbags_messages_order_and_errors(tmp_path, monkeypatch):
+    """The replay's MCAP chunk reader against rosbags' reader: the same messages (bytes, log
+    times, order) and the same report on a bundled bag of many chunks, on a bag whose chunks
+    overlap in time (merged by log time), and on a copy with a damaged chunk (the same
+    messages before the damage, the rest recovered by the scan)."""
+    from pathlib import Path
+    from rosbags.rosbag2.storage_mcap import McapReader
+
+    slope = Path(__file__).resolve().parents[2] / "bags" / "slope"
+    (fast, rf), (slow, rs) = _both_readers(slope, monkeypatch)
+    assert len(fast) == rf["messages_expected"] and fast == slow and rf == rs
+
+    # two chunks over the same time span: the second chunk's stamps fall between the first's
+    over = tmp_path / "overlap"
+    rng = np.random.default_rng(1)
+    with bags.BagWriter(over, {"synthetic": "true"}) as w:
+        for k in range(2):
+            for i in range(1100):                      # about 1.1 MB: one chunk each
+                w.write_raw("/x", M.JOINT_STATE, 10**18 + 10 * i + 5 * k, rng.bytes(1000))
+    (fast, rf), (slow, rs) = _both_readers(over, monkeypatch)
+    stamps = [m[2] for m in fast]
+    assert len(fast) == 2200 and stamps == sorted(stamps) and fast == slow and rf == rs
+
+    # a byte of the second chunk's compressed data changed: that chunk fails its CRC where the
+    # merge reaches it (the bundled bags carry no chunk CRCs; the writer's do)
+    bad = tmp_path / "damaged"
+    shutil.copytree(over, bad)
+    f = next(bad.glob("*.mcap"))
+    r = McapReader(f)
+    r.open()
+    c = r.chunks[1]
+    r.close()
+    at = c.chunk_start_offset + 9 + 40 + len(c.compression) + c.compressed_size // 2
+    data = bytearray(f.read_bytes())
+    data[at] ^= 0xFF
+    f.write_bytes(bytes(data))
+    (fast, rf), (slow, rs) = _both_readers(bad, monkeypatch)
+    assert rf["error"] and rf["crc_errors"] + rf["damaged_chunks"] >= 1
+    assert 0 < len(fast) < 2200 and fast == slow and rf == rs

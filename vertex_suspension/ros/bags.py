@@ -68,7 +68,7 @@ def msg_class(msgtype: str) -> Any:
 
 
 # -- reading ------------------------------------------------------------------------------------
-@dataclass
+@dataclass(slots=True)
 class BagMessage:
     topic: str
     msgtype: str
@@ -135,8 +135,58 @@ def _f8_seq(raw: bytes, n: int, p: int) -> tuple[np.ndarray, int]:
     return np.frombuffer(raw, _F8, size, 4 + p), end
 
 
+#: JointState layouts seen (their bytes from the frame_id's length to the position count, the
+#: offsets of the three sequences, the velocity and effort counts' bytes, the strings), by length
+_JS_LAYOUTS: dict[int, list[tuple]] = {}
+
+
 def _joint_state(raw: bytes) -> Any:
     n = len(raw)
+    for lay in _JS_LAYOUTS.get(n, ()):
+        prefix, cv, vbytes, ce, ebytes, spans, frame_id, names = lay
+        if raw.startswith(prefix, 12) and raw.startswith(vbytes, cv) and raw.startswith(ebytes, ce):
+            # the layout of a message read before (the same bytes but for the stamp and the
+            # values): the same fields as the parse below, the sequences as views of one buffer
+            big = np.frombuffer(raw, _F8, (n - 4) >> 3, 4)
+            (a, b), (c, d), (e, f) = spans
+            return JointState(Header(Time(*_TIME.unpack_from(raw, 4)), frame_id), list(names),
+                              big[a:b], big[c:d], big[e:f])
+    msg = _joint_state_parse(raw, n)
+    _learn_layout(raw, n, msg)
+    return msg
+
+
+def _learn_layout(raw: bytes, n: int, msg: Any) -> None:
+    """Remember the layout of a JointState the parse read (:data:`_JS_LAYOUTS`): where its
+    sequences are, and the bytes that must be the same for another message to have it."""
+    fid = msg.header.frame_id.encode()
+    p = 12 + 4 + len(fid) + 1                     # raw offset after the frame_id
+    p += -(p - 4) & 3
+    p += 4                                         # the name count
+    for nm in msg.name:
+        p += -(p - 4) & 3
+        p += 4 + len(nm.encode()) + 1
+    spans, counts = [], []
+    for seq in (msg.position, msg.velocity, msg.effort):
+        p += -(p - 4) & 3
+        counts.append(p)
+        p += 4
+        k = len(seq)
+        if k:
+            p += -(p - 4) & 7
+        start = (p - 4) >> 3 if k else 0
+        spans.append((start, start + k))
+        p += 8 * k
+    prefix = raw[12:counts[0] + 4]
+    lay = (prefix, counts[1], raw[counts[1]:counts[1] + 4], counts[2], raw[counts[2]:counts[2] + 4],
+           tuple(spans), msg.header.frame_id, tuple(msg.name))
+    got = _JS_LAYOUTS.setdefault(n, [])
+    if len(got) >= 8:
+        got.pop(0)
+    got.append(lay)
+
+
+def _joint_state_parse(raw: bytes, n: int) -> Any:
     header, p = _header(raw, n)
     p = (p + 3) & -4
     if 4 + p + 4 > n:
@@ -496,6 +546,146 @@ def _scan_sqlite(files: Sequence[Path], report: BagReport, topics: set[str] | No
     yield from msgs
 
 
+def _mcap_storages(reader: Any) -> list[Any] | None:
+    """The MCAP storage readers under an opened ``AnyReader`` of one rosbag2 bag, for
+    :func:`_mcap_records`; None where that reader does not apply (another layout, per-message
+    compression, another rosbags): then rosbags' own ``messages`` reads the bag."""
+    try:
+        from rosbags.rosbag2.reader import DirectoryReader
+        from rosbags.rosbag2.storage_mcap import McapReader, decompress, read_exact  # noqa: F401
+    except ImportError:
+        return None
+    readers = getattr(reader, "readers", None)
+    if not isinstance(readers, list) or len(readers) != 1:
+        return None
+    st = getattr(readers[0], "storage", None)
+    if type(st) is not DirectoryReader or getattr(st.metadata, "compression_mode", None) == "message":
+        return None
+    storages = getattr(st, "storages", None)
+    if not storages or any(type(s) is not McapReader or not hasattr(s, "chunks") or s.bio is None
+                           for s in storages):
+        return None
+    return list(storages)
+
+
+class _SlowChunk(Exception):
+    """A chunk's records not as the fast parse expects: parsed again rosbags' way."""
+
+
+_MSG_HEAD = struct.Struct("<HIQQ")       # channel id, sequence, log time, publish time
+_U64 = struct.Struct("<Q")
+
+
+def _chunk_records(storage: Any, chunk: Any, channels: Mapping[int, tuple[str, str]]
+                   ) -> list[tuple[int, int, bytes]]:
+    """One chunk's messages of ``channels`` as (log time, channel id, CDR bytes), in log-time
+    order (stable): what rosbags' ``storage_mcap.msgsrc`` yields for the chunk, with its errors
+    (a checksum or size mismatch raises rosbags' ``ReaderError`` here, when the chunk is
+    reached), parsed with ``unpack_from`` on the chunk's bytes instead of a ``BytesIO`` per
+    record. A record the fast parse does not take as it is goes through rosbags' loop again."""
+    from rosbags.rosbag2.storage_mcap import decompress, read_exact, read_sized, skip_sized
+
+    bio = storage.bio
+    bio.seek(chunk.chunk_start_offset + 9 + 24)
+    crc = _U32.unpack(read_exact(bio, 4))[0]
+    bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+    data = decompress(read_exact(bio, chunk.compressed_size), chunk.compression, chunk.uncompressed_size, crc)
+    start, stop = chunk.message_start_time, chunk.message_end_time + 1
+    n = chunk.uncompressed_size
+    out: list[tuple[int, int, bytes]] = []
+    head, u64 = _MSG_HEAD.unpack_from, _U64.unpack_from
+    try:
+        p = 0
+        while p < n:
+            op = data[p]
+            if p + 9 > n:
+                raise _SlowChunk
+            body = p + 9
+            end = body + u64(data, p + 1)[0]
+            if end > n:
+                raise _SlowChunk
+            if op == 0x05:
+                if end - body < 22:
+                    raise _SlowChunk
+                cid, _, log_time, _ = head(data, body)
+                if start <= log_time < stop and cid in channels:
+                    out.append((log_time, cid, data[body + 22:end]))
+            p = end
+    except _SlowChunk:
+        from io import BytesIO
+        out = []
+        sub = BytesIO(data)
+        while sub.tell() < n:          # rosbags' own loop (storage_mcap.msgsrc), its errors included
+            if ord(sub.read(1)) == 0x05:
+                rec = BytesIO(read_sized(sub))
+                cid, _, log_time, _ = _MSG_HEAD.unpack(rec.read(22))
+                if start <= log_time < stop and cid in channels:
+                    out.append((log_time, cid, rec.read()))
+            else:
+                skip_sized(sub)
+    out.sort(key=lambda r: r[0])
+    return out
+
+
+def _mcap_records(storages: Sequence[Any], conns: Sequence[Any]) -> Iterator[tuple[str, str, int, bytes]]:
+    """(topic, type, log time, CDR bytes) of the bag's connections ``conns``: the messages, the
+    order and the errors of rosbags' ``AnyReader.messages`` on one rosbag2 MCAP bag (storage
+    files one after the other; in each, its chunks merged by (log time, chunk offset), a chunk
+    read and checked when the merge reaches its start time), about 4x faster per message.
+    ``test_bags.py`` compares both readers on every bundled bag and on damaged ones."""
+    from collections import deque
+
+    for storage in storages:
+        # the storage's connections that match one of ``conns`` (as rosbags' DirectoryReader)
+        channels = {x.id: (x.topic, x.msgtype) for x in storage.connections
+                    if any(y.topic == x.topic and y.msgtype == x.msgtype and y.ext == x.ext
+                           and (not x.digest or not y.digest or y.digest == x.digest) for y in conns)}
+        if not channels:
+            continue
+        if not storage.chunks:          # no chunk index: rosbags' scan, as it reads such a file
+            conn_of = {x.id: x for x in storage.connections if x.id in channels}
+            for c, ts, raw in storage.messages(list(conn_of.values())):
+                yield c.topic, c.msgtype, ts, raw
+            continue
+        chunks = [x for x in storage.chunks if any(x.channel_count.get(cid, 0) for cid in channels)]
+        # a chunk enters the merge at its start time (rosbags' sentinel (start, 0) sorts before
+        # every message at or after it); equal start times in index order
+        pending = deque(sorted(chunks, key=lambda x: x.message_start_time))
+        active: list[list[Any]] = []              # [records, next index, chunk offset]
+        while True:
+            best = None
+            for a in active:
+                if a[1] < len(a[0]):
+                    key = (a[0][a[1]][0], a[2])
+                    if best is None or key < best[0]:
+                        best = (key, a)
+            if pending and (best is None or pending[0].message_start_time <= best[0][0]):
+                c = pending.popleft()
+                active = [a for a in active if a[1] < len(a[0])]
+                active.append([_chunk_records(storage, c, channels), 0, c.chunk_start_offset])
+                continue
+            if best is None:
+                break
+            recs, i = best[1][0], best[1][1]
+            live = [a for a in active if a[1] < len(a[0]) and a is not best[1]]
+            if not live:
+                # the only chunk with messages left: its run up to the next chunk's start
+                limit = pending[0].message_start_time if pending else None
+                j = i
+                m = len(recs)
+                while j < m and (limit is None or recs[j][0] < limit):
+                    ts, cid, raw = recs[j]
+                    topic, msgtype = channels[cid]
+                    yield topic, msgtype, ts, raw
+                    j += 1
+                best[1][1] = j
+            else:
+                ts, cid, raw = recs[i]
+                topic, msgtype = channels[cid]
+                yield topic, msgtype, ts, raw
+                best[1][1] = i + 1
+
+
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text[:200]}" if text else type(exc).__name__
@@ -565,21 +755,28 @@ def iter_bag(path: str | Path, topics: Iterable[str] | None = None, report: BagR
         return
     last_ns: int | None = None
     at_last: set[tuple[str, bytes]] = set()
+    at_list: list[tuple[str, bytes]] = []         # the messages at last_ns (the set on a failure)
     failed = None
     try:
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         for c in reader.connections:
             report.topics[c.topic] = c.msgtype
         if conns:
-            for conn, ts, raw in reader.messages(connections=conns):
+            storages = _mcap_storages(reader)
+            if storages is None:
+                records = ((conn.topic, conn.msgtype, ts, raw) for conn, ts, raw in reader.messages(connections=conns))
+            else:
+                records = _mcap_records(storages, conns)
+            for topic, msgtype, ts, raw in records:
                 report.messages_read += 1
-                m = BagMessage(conn.topic, conn.msgtype, int(ts), bytes(raw), index)
+                m = BagMessage(topic, msgtype, int(ts), bytes(raw), index)
                 if m.log_ns != last_ns:
-                    last_ns, at_last = m.log_ns, set()
-                at_last.add((m.topic, m.raw))
+                    last_ns, at_list = m.log_ns, []
+                at_list.append((topic, m.raw))
                 yield m
     except Exception as exc:  # noqa: BLE001 - damaged storage: keep what was read, scan the rest
         failed = exc
+        at_last = set(at_list)
     finally:
         try:
             reader.close()
