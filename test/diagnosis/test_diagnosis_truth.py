@@ -5,6 +5,8 @@ SYNTHETIC (simulated); the sensor errors are injected in the recording path, whi
 candidates do not share."""
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -259,13 +261,21 @@ def test_effects_zero_one_by_one_but_not_together_stay():
     assert _jointly_null(st, np.eye(2)[:1, :1], [0])     # one parameter: the 2-sigma rule itself
 
 
-def test_a_real_second_sensor_error_is_still_added(fr):
+@pytest.fixture(scope="module")
+def gain_and_offset(fr):
+    """SYNTHETIC training and held-out data with a load-cell gain and offset error together
+    (sweep channel only, to stay fast), made once for the two tests that diagnose them (each
+    gets its own copy)."""
+    hold = G.Protocol(sweep_period=20.0, impulse_angles_deg=())
+    eff = [("load_cell_scale", {"scale": 0.05}), ("load_cell_offset", {"offset": 45.0})]
+    return G.generate(fr, eff, SWEEP, seed=41), G.generate(fr, eff, hold, seed=42)
+
+
+def test_a_real_second_sensor_error_is_still_added(fr, gain_and_offset):
     """A load-cell gain and offset error together (sweep channel only, to stay fast): the offset
     enters as the second effect, significant beside the gain held at its fit and in the channel
     it acts on, and is recovered within 2 sigma."""
-    hold = G.Protocol(sweep_period=20.0, impulse_angles_deg=())
-    eff = [("load_cell_scale", {"scale": 0.05}), ("load_cell_offset", {"offset": 45.0})]
-    tr, ho = G.generate(fr, eff, SWEEP, seed=41), G.generate(fr, eff, hold, seed=42)
+    tr, ho = copy.deepcopy(gain_and_offset)
     d = diagnose(fr, tr, ho, effects=["load_cell_scale", "load_cell_offset", "load_cell_drift"], progress=False)
     assert d.selected == ["load_cell_scale", "load_cell_offset"]
     tried = next(r for r in d.rounds if "tried" in r)
@@ -277,14 +287,12 @@ def test_a_real_second_sensor_error_is_still_added(fr):
 
 
 
-def test_a_second_effect_the_data_cannot_tell_from_another_is_not_named(fr):
+def test_a_second_effect_the_data_cannot_tell_from_another_is_not_named(fr, gain_and_offset):
     """The same load-cell gain and offset errors, with the payload among the candidates: in a
     sweep alone a payload's load share and a load-cell offset move the force alike, so their
     joint scores beside the gain lie within the threshold of each other and neither is named
     (the round says which were ambiguous)."""
-    hold = G.Protocol(sweep_period=20.0, impulse_angles_deg=())
-    eff = [("load_cell_scale", {"scale": 0.05}), ("load_cell_offset", {"offset": 45.0})]
-    tr, ho = G.generate(fr, eff, SWEEP, seed=41), G.generate(fr, eff, hold, seed=42)
+    tr, ho = copy.deepcopy(gain_and_offset)
     d = diagnose(fr, tr, ho, effects=["load_cell_scale", "load_cell_offset", "mass"], progress=False)
     assert d.selected == ["load_cell_scale"]
     amb = next(r for r in d.rounds if "tried" in r)
