@@ -55,3 +55,29 @@ def _backends():
 def backend(request) -> str:
     """The name of a backend (:func:`vertex_suspension.estimation.backend.choose`)."""
     return request.param
+
+
+def pytest_terminal_summary(terminalreporter):
+    """How many compiled kernels this test process compiled instead of loading them from the
+    cache the set-up builds (``bash .ci/setup``: ``vertex_suspension.ros.warmup --all``): 0 on a
+    set-up machine; more after a kernel module changed (its caches are dropped) or where a test
+    needs a kernel or a signature the set-up's warm-up does not build."""
+    import gc
+    import sys
+
+    if "numba" not in sys.modules:
+        return
+    from numba.core.dispatcher import Dispatcher
+
+    compiled, names = 0, set()
+    for obj in gc.get_objects():
+        if isinstance(obj, Dispatcher) and getattr(obj.py_func, "__module__", "").startswith("vertex_suspension"):
+            try:
+                misses = sum(obj.stats.cache_misses.values())
+            except Exception:  # noqa: BLE001 - a kernel without a cache
+                continue
+            if misses:
+                compiled += misses
+                names.add(f"{obj.py_func.__module__}.{obj.py_func.__name__}")
+    terminalreporter.write_line(f"compiled kernels: {compiled} compiled in this run, not loaded from the cache"
+                                + (f" ({', '.join(sorted(names))})" if names else ""))
