@@ -65,10 +65,10 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 m = next(it)
             except StopIteration:
-                total["bag reading (rosbags, MCAP chunks)"] += clock() - t0
+                total["bag reading (MCAP chunks)"] += clock() - t0
                 return
-            total["bag reading (rosbags, MCAP chunks)"] += clock() - t0
-            calls["bag reading (rosbags, MCAP chunks)"] += 1
+            total["bag reading (MCAP chunks)"] += clock() - t0
+            calls["bag reading (MCAP chunks)"] += 1
             yield m
 
     bags.read_messages = read_messages
@@ -101,15 +101,20 @@ def main(argv: list[str] | None = None) -> int:
     replay.run_replay([args.bag], progress=False)          # loads the compiled kernels
     total.clear()
     calls.clear()
+    c0 = time.process_time()
     res = replay.run_replay([args.bag], progress=False)
+    cpu = time.process_time() - c0
     wall, n = res.summary["wall_s"], max(res.summary["output_frames"]["estimates"], 1)
     kind = "CPU" if args.cpu else "wall"
+    # shares of the loop's own time of that kind (with --cpu, of the replay's process CPU time:
+    # wall-clock shares say little on a loaded machine)
+    whole = cpu if args.cpu else wall
     print(f"{args.bag}: {res.summary['data_duration_s']:.0f} s of data, {res.summary['messages']['read']} messages, "
-          f"{n} frame sets; timed loop {wall:.2f} s wall ({res.summary['real_time_factor']:.1f}x real time "
-          f"with the timers on); stage totals in {kind} time")
+          f"{n} frame sets; timed loop {wall:.2f} s wall, {cpu:.2f} s CPU ({res.summary['real_time_factor']:.1f}x "
+          f"real time with the timers on); stage totals in {kind} time, shares of the replay's {kind} time")
     print(f"{'stage':46s} {'total s':>8s} {'share':>6s} {'calls':>8s} {'us/call':>8s} {'us/frame':>9s}")
     for k in sorted(total, key=lambda k: -total[k]):
-        print(f"{k:46s} {total[k]:8.2f} {100 * total[k] / wall:5.1f}% {calls[k]:8d} "
+        print(f"{k:46s} {total[k]:8.2f} {100 * total[k] / whole:5.1f}% {calls[k]:8d} "
               f"{1e6 * total[k] / max(calls[k], 1):8.1f} {1e6 * total[k] / n:9.1f}")
     return 0
 

@@ -1,7 +1,9 @@
 """rosbag2 bags in and out, with ``rosbags`` (no rclpy, no rosbag2 install needed).
 
 Reading: MCAP and SQLite3 storage, through ``rosbags.highlevel.AnyReader``; messages come out
-deserialised (field names as in rclpy) in log-time order, several bags merged by log time.
+deserialised (field names as in rclpy) in log-time order, several bags merged by log time. The
+chunks of an indexed MCAP bag are read by :func:`_mcap_records` (rosbags' messages, order and
+errors, with a cheaper parse of each chunk's records).
 A bag that is corrupt or cut short does not stop a replay: what could be read is yielded, and
 the bag's :class:`BagReport` says what went wrong (``error``) and how much was read. An MCAP
 file whose summary section is missing (a recorder killed mid-write) is read by scanning its
@@ -20,6 +22,8 @@ field names and the same values (float64 sequences as ``numpy.frombuffer`` views
 anything it does not read exactly as rosbags would (big-endian data, a bad length, a missing
 terminator, trailing bytes, another type) goes to rosbags, so a bad record raises rosbags' own
 error. ``test/ros/test_bags.py`` checks both readers give the same fields on every bundled bag.
+A JointState whose layout (frame_id, names, sequence lengths) was read before is decoded from
+that layout: its sequences are views of one ``frombuffer`` of the message.
 """
 from __future__ import annotations
 
