@@ -2,9 +2,10 @@
 
 The kernels are compiled on first use and cached on disk (numba's cache, beside the modules or
 in ``NUMBA_CACHE_DIR``). Compiling them takes tens of seconds, so a first replay or node start
-after installing would otherwise run far below real time. The set-up (``bash .ci/setup``) and
-a colcon build (the ``build_py`` step of ``setup.py``) run this module once, so that the first
-replay or node start loads the cached kernels instead. The node also calls :func:`warm_up` at
+after installing would otherwise run far below real time. The set-up (``bash .ci/setup``,
+through :mod:`vertex_suspension.tools.prebuild`, which builds the other kernels too) and a colcon
+build (the ``build_py`` step of ``setup.py``) run it once, so that the first replay or node
+start loads the cached kernels instead. The node also calls :func:`warm_up` at
 start, in a thread, and says ``compiling`` in ``/diagnostics`` until it is done.
 
 No rclpy here.
@@ -67,61 +68,16 @@ def warm_up(values: dict[str, Any] | None = None, thorough: bool = True) -> None
                      [recs[c].encoder_velocity[min(k, len(recs[c].encoder_velocity) - 1)] for c in names])
 
 
-def warm_up_rest(values: dict[str, Any] | None = None) -> None:
-    """The compiled kernels off the node's and the replay's path, built and cached too (the
-    set-up's ``--all``: ``bash .ci/setup``): the batch and array forms of the acceleration, the
-    compiled statics, the output-row kernel (tune), the generic UKF prediction, the
-    diagnosis's compiled nominal corner (SYNTHETIC data generation, identify), and the frames'
-    kernel for rovers of one to three corners. Without this they compile on first use, in the
-    first command or test that needs them (tens of seconds)."""
-    import numpy as np
-
-    from ..diagnosis.compiled import compiled
-    from ..estimation import fastoutputs, fastukf
-    from ..model import fast as F
-    from ..model.dynamics import CornerModel
-    from ..model.kinematics import Geometry
-
-    est = P.make_estimator(values if values is not None else P.defaults())
-    p = est.config.corner(est.corner_names[0])
-    pv = F.pack(p)
-    th = np.linspace(0.1, 0.4, 8)
-    z = np.zeros(8)
-    d = np.asarray(Geometry.from_params(p).actuator_length(0.26, 0.0), np.float64).ravel()
-    dd = np.full(8, float(d[0]))
-    F.acceleration_array(th, z, dd, z, z, pv)
-    F.simulate_batch([p, p], np.array([0.26, 0.27]), 0.0, 0.05, actuator=float(d[0]))
-    F.quasi_static_fast(p, th)
-    fastoutputs.evaluate(pv, np.column_stack([th, z, z, z]), dd, 0.0, 1.0e4, 1.0e4, -0.2)
-    f = est.pipelines[est.corner_names[0]].estimator.ufilter
-    n = len(f.x)
-    sig = np.ascontiguousarray(np.tile(f.x, (2 * n + 1, 1)))
-    fastukf.predict_moments(sig, f.Wm, f.Wc, np.eye(n) * 1e-6, float(getattr(f, "c_redraw", 0.0)))
-    twin = compiled(CornerModel(p))
-    twin.acceleration(0.0, th, z, dd, z)
-    twin.mass(th)
-    # the frames' kernel takes one tuple entry per corner: a rover of fewer corners (the
-    # ``corners`` parameter) is another compiled version
-    base = dict(values if values is not None else P.defaults())
-    for k in (1, 2, 3):
-        warm_up({**base, "corners": list(base["corners"])[:k]}, thorough=False)
-
-
 def main(argv: list[str] | None = None) -> int:
     """``--config PATH``: the corner configuration to build the throw-away estimator from (a
-    build step, before the share directory with the bundled one is installed). ``--all``: also
-    the kernels off the node's and the replay's path (:func:`warm_up_rest`; the set-up's step)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    everything = "--all" in argv
-    argv = [a for a in argv if a != "--all"]
+    build step, before the share directory with the bundled one is installed)."""
+    argv = sys.argv[1:] if argv is None else argv
     values = P.defaults()
     if len(argv) == 2 and argv[0] == "--config":
         values["config_path"] = argv[1]
     t0 = time.perf_counter()
     try:
         warm_up(values)
-        if everything:
-            warm_up_rest(values)
     except Exception as exc:  # noqa: BLE001 - the package works without the cache, only slower
         print(f"vertex_suspension warm-up: kernels not cached ({type(exc).__name__}: {exc})", file=sys.stderr)
         return 1
