@@ -59,7 +59,7 @@ def backend(request) -> str:
 
 def pytest_terminal_summary(terminalreporter):
     """How many compiled kernels this test process compiled instead of loading them from the
-    cache the set-up builds (``bash .ci/setup``: ``vertex_suspension.ros.warmup --all``): 0 on a
+    cache the set-up builds (``bash .ci/setup``: ``vertex_suspension.tools.prebuild``): 0 on a
     set-up machine; more after a kernel module changed (its caches are dropped) or where a test
     needs a kernel or a signature the set-up's warm-up does not build."""
     import gc
