@@ -24,7 +24,7 @@ from ..ros.warmup import warm_up
 
 def warm_up_rest(values: dict[str, Any] | None = None) -> None:
     """The compiled kernels off the node's and the replay's path, built and cached too: the
-    batch and array forms of the acceleration, the compiled statics, the output-row kernel
+    batch, array and scalar forms of the acceleration, the compiled statics, the output-row kernel
     (tune), the generic UKF prediction, the diagnosis's compiled nominal corner (SYNTHETIC data
     generation, identify), and the frames' kernel for rovers of one to three corners. Without
     this they compile on first use, in the first command or test that needs them (tens of
@@ -37,6 +37,12 @@ def warm_up_rest(values: dict[str, Any] | None = None) -> None:
     d = np.asarray(Geometry.from_params(p).actuator_length(0.26, 0.0), np.float64).ravel()
     dd = np.full(8, float(d[0]))
     F.acceleration_array(th, z, dd, z, z, pv)
+    # the inlined kernels called on their own (scalars): the acceleration, its kinematics and forces
+    F.acceleration(0.26, 0.0, float(d[0]), 0.0, 0.0, pv)
+    F._kinematics(0.26, 0.0, float(d[0]), 0.0, pv)
+    for exact in (True, False):
+        kin = F._kinematics_of(0.26, 0.0, float(d[0]), 0.0, pv, exact)
+        F._forces(0.26, 0.0, 0.0, kin, pv)
     F.simulate_batch([p, p], np.array([0.26, 0.27]), 0.0, 0.05, actuator=float(d[0]))
     F.quasi_static_fast(p, th)
     fastoutputs.evaluate(pv, np.column_stack([th, z, z, z]), dd, 0.0, 1.0e4, 1.0e4, -0.2)
