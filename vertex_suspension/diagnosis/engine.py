@@ -336,17 +336,39 @@ def diagnose(p: CornerParams, train: Dataset, holdout: Dataset, effects: Sequenc
     if not significant:
         rounds.append({"stopped": "no channel has a significant gap (nominal model, training and held-out)"})
     else:
+        refused: list[str] = []
         for n in ranking:
             f = singles[n]
             if f.score <= THRESHOLD:
                 break
             if f.refused:
                 rounds.append({"refused": n, "score": float(f.score), "why": f.refused})
+                refused.append(n)
+                continue
+            share = 1.0 - f.holdout.cost / max(base_h.cost, 1e-300)
+            if share < MIN_SHARE:
+                # as for an added effect (rule c): a first effect that removes a trace of the
+                # held-out misfit names a compensator of a gap that lies elsewhere
+                rounds.append({"rejected": n, "score": float(f.score), "share_of_misfit": float(share),
+                               "why": f"removes only {100 * share:.0f} % of the held-out misfit"})
                 continue
             selected = [n]
             current = f
             rounds.append({"added": n, "score": float(f.score)})
             break
+        if refused:
+            # a refused single may be half of the truth: with the other effect unmodelled it
+            # makes a held-out channel worse; tried again in pairs, the pair judged by the same
+            # rules (section 3, step 7a)
+            acts0 = acting_channels(ev_t, union, blocks0, J, names)
+            pair, entry = _pair_screen(ev_t, ev_h, base_h, singles, ranking, refused, current, acts0, bar,
+                                       max_iter)
+            rounds.append(entry)
+            if pair is not None:
+                if current is not None:
+                    entry["replaces"] = current.key[0]
+                pair.cov = covariance(pair.train)
+                selected, current = list(pair.key), pair
     while current is not None and len(selected) < MAX_SELECTED:
         left = remaining_gaps(ev_h, current.holdout.blocks)
         if max(left.values(), default=0.0) < REMAINING_GAP:
@@ -514,6 +536,13 @@ def _rescreen(ev: Evaluator, current: Fit, names: list[str], footprint: bool = F
     order = sorted(names, key=lambda n: -gains[n])
     if not footprint:
         return order
+    return order, acting_channels(ev, union, blocks0, J, names), linear
+
+
+def acting_channels(ev: Evaluator, union: Problem, blocks0: Sequence[np.ndarray], J: np.ndarray,
+              names: Sequence[str]) -> dict[str, set[str]]:
+    """Per candidate, the channels it acts on: those holding at least ``ACTS_SHARE`` of the
+    energy of one of its Jacobian columns (``J`` of the problem ``union``, rows as ``blocks0``)."""
     from .verdict import channel_of
     row_ch = np.concatenate([np.full(b.size, channel_of(kind), dtype=object)
                              for (kind, _), b in zip(ev.blocks(), blocks0)])
@@ -530,7 +559,136 @@ def _rescreen(ev: Evaluator, current: Fit, names: list[str], footprint: bool = F
                 if float(np.sum(e[row_ch == ch])) >= ACTS_SHARE * tot:
                     found.add(ch)
         acts[n] = found
-    return order, acts, linear
+    return acts
+
+
+PAIR_SINGLES = 2      #: refused singles (the best ranked) tried again in pairs
+PAIR_PARTNERS = 4     #: partners of each: the best of the re-screen on its residual
+
+
+def member_contribution(ev_h: Evaluator, pair: Fit, alone: Fit, channels, shares: np.ndarray) -> tuple[float, float]:
+    """What one member of a jointly fitted pair explains by itself: the pair's held-out BIC gain
+    over the *other* member alone (its single fit), counted everywhere and counted only in the
+    channels the member acts on (:func:`own_channel_score`). Both must exceed the threshold,
+    as for an addition (section 3, step 7): a member whose gain comes from letting the other one
+    trade one channel against another is not evidence of itself."""
+    k = pair.k - alone.k
+    total, _ = bic_gain(alone.holdout.blocks, pair.holdout.blocks, k, shares)
+    rel = Fit(pair.key, pair.train, channel_gain=channel_gains(ev_h, alone.holdout.blocks, pair.holdout.blocks, shares))
+    return float(total), own_channel_score(ev_h, alone.holdout.blocks, rel, channels, k, shares)
+
+
+def pair_rejections(ev_h: Evaluator, pair: Fit, singles: Mapping[str, Fit], acts: Mapping[str, set],
+                    shares: np.ndarray, single: Fit | None = None) -> tuple[list[str], dict]:
+    """Why a jointly fitted pair may not explain the gap (empty: it may), and the figures: the
+    pair's own score against the nominal model must exceed ``THRESHOLD`` and no held-out channel
+    may get worse (the refusal rule of a single); each member must be significant beside the
+    other alone (:func:`member_contribution`, everywhere and where it acts) and remove at least
+    ``MIN_SHARE`` of the held-out misfit the other leaves alone (as an addition must, rule c);
+    and the pair must explain significantly more than the best single that is not refused
+    (``single``)."""
+    why: list[str] = []
+    figs: dict = {"score": float(pair.score), "channel_gain": dict(pair.channel_gain), "members": {}}
+    if pair.score <= THRESHOLD:
+        why.append("not significant")
+    if pair.refused:
+        why.append(pair.refused)
+    for m, other in ((pair.key[0], pair.key[1]), (pair.key[1], pair.key[0])):
+        alone = singles[other]
+        total, own = member_contribution(ev_h, pair, alone, acts.get(m, ()), shares)
+        share = 1.0 - pair.holdout.cost / max(alone.holdout.cost, 1e-300)
+        figs["members"][m] = {"beside_the_other_alone": total, "where_it_acts": own, "acts_on": sorted(acts.get(m, ())),
+                              "share_of_the_others_misfit": float(share)}
+        if total <= THRESHOLD:
+            why.append(f"{m} not significant beside {other} in the joint fit ({total:.0f})")
+        elif own <= THRESHOLD:
+            why.append(f"{m} not significant in the channels it acts on "
+                       f"({', '.join(sorted(acts.get(m, ()))) or 'none'}: {own:.0f})")
+        if share < MIN_SHARE:
+            why.append(f"{m} removes only {100 * share:.0f} % of the held-out misfit {other} leaves alone")
+    if single is not None and single.key[0] not in pair.key:
+        over, _ = bic_gain(single.holdout.blocks, pair.holdout.blocks, pair.k - single.k, shares)
+        figs["over_" + single.key[0]] = float(over)
+        if over <= THRESHOLD:
+            why.append(f"explains no more than {single.key[0]} alone ({over:.0f})")
+    return why, figs
+
+
+def outscored_by_refused(score: float, refused_scores: Mapping[str, float]) -> tuple[str, float] | None:
+    """The refused explanation (name, score) that scores more than ``THRESHOLD`` above
+    ``score``, the best such, or None."""
+    better = [(k, float(v)) for k, v in refused_scores.items() if v > score + THRESHOLD]
+    return max(better, key=lambda kv: kv[1]) if better else None
+
+
+def _pair_screen(ev_t: Evaluator, ev_h: Evaluator, base_h: FitState, singles: dict[str, Fit], ranking: list[str],
+                 refused: list[str], single: Fit | None, acts: Mapping[str, set], bar,
+                 max_iter: int) -> tuple[Fit | None, dict]:
+    """Refused singles tried again as half of a pair. Two effects that each explain part of a
+    residual: with the other unmodelled, the true first one can make a held-out channel worse
+    and is refused, and the greedy selection then takes a compensating effect or nothing. The
+    best ranked refused singles (``PAIR_SINGLES``) are each paired with the best candidates of
+    a re-screen on their own residual (``PAIR_PARTNERS``), the pairs fitted jointly (two starts:
+    both single fits; the refused one's fit and the partner's linear solution on its residual)
+    and judged by :func:`pair_rejections`. The best pair that passes is named unless another
+    that passes comes within ``THRESHOLD`` of its score (ambiguous), or a refused single or pair
+    scores more than ``THRESHOLD`` above it (the pair then compensates for a structure it does
+    not describe); then no pair is named."""
+    keys: dict[frozenset, tuple[str, str, dict]] = {}
+    for a in refused[:PAIR_SINGLES]:
+        order, _, linear = _rescreen(ev_t, singles[a], [n for n in ranking if n != a], footprint=True)
+        for b in order[:PAIR_PARTNERS]:
+            keys.setdefault(frozenset((a, b)), (a, b, linear.get(b, {})))
+    entry: dict = {"pairs": [], "added": None}
+    if not keys:
+        return None, entry
+    starts = []
+    for a, b, lin in keys.values():
+        pr = ev_t.problem((a, b))
+        x = pr.null.copy()
+        for sub in (singles[a], singles[b]):
+            for i, nm in enumerate(sub.train.problem.names):
+                if nm in pr.names and not nm.startswith("run"):
+                    x[pr.names.index(nm)] = sub.train.x[i]
+        x = pr.with_nuisance(x, singles[a].train.problem.nuisance(singles[a].train.x))
+        x_lin = x.copy()
+        for nm, v in lin.items():
+            if nm in pr.names:
+                x_lin[pr.names.index(nm)] = v
+        starts += [FitState(pr, x, np.ones(pr.lo.size, bool)), FitState(pr, x_lin, np.ones(pr.lo.size, bool))]
+    lockstep_lm(ev_t, starts, max_iter=max(4, max_iter - 4), progress=bar.update)
+    fits = [Fit((a, b), s2 if s2.cost < s1.cost else s1)
+            for (a, b, _), s1, s2 in zip(keys.values(), starts[0::2], starts[1::2])]
+    ref = _holdout(ev_t, ev_h, base_h, fits, bar)
+    shares = reference_shares(ref.blocks)
+    ok = []
+    for f in fits:
+        why, figs = pair_rejections(ev_h, f, singles, acts, shares, single)
+        entry["pairs"].append({"pair": list(f.key), **figs, "rejected": why})
+        if not why:
+            ok.append(f)
+    if not ok:
+        return None, entry
+    top = max(ok, key=lambda f: f.score)
+    # a refused explanation (a single or a pair) that explains the held-out data far better
+    # says the residual's main structure is one the candidates describe only with a channel
+    # made worse; a pair that passes beside it while explaining much less compensates
+    beaten = outscored_by_refused(top.score, {**{" + ".join(f.key): f.score for f in fits if f.refused},
+                                              **{n: singles[n].score for n in refused}})
+    if beaten is not None:
+        k, v = beaten
+        entry["why"] = (f"{' + '.join(top.key)} ({top.score:.0f}) explains far less than {k} ({v:.0f}), which "
+                        "is refused: no pair is named")
+        return None, entry
+    close = [f for f in ok if f is not top and f.score > top.score - THRESHOLD]
+    if close:
+        entry["ambiguous"] = [list(top.key)] + [list(f.key) for f in close]
+        entry["why"] = (f"{' + '.join(top.key)} ({top.score:.0f}) is not told apart from "
+                        + ", ".join(f"{' + '.join(f.key)} ({f.score:.0f})" for f in close)
+                        + f" by more than {THRESHOLD:.0f}: no pair is named")
+        return None, entry
+    entry["added"] = list(top.key)
+    return top, entry
 
 
 def _design_notes(train: Dataset, holdout: Dataset) -> list[str]:
