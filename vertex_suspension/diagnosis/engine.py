@@ -16,6 +16,10 @@ Steps (see docs/diagnosis.md):
    (25: beyond "very strong" evidence, 10, on the Kass-Raftery scale); further candidates are added while
    the held-out score of the addition exceeds it too. No candidate above it: "no significant
    gap".
+5. **Pairs.** A candidate refused ahead of the first one selected may be half of the truth:
+   the best refused singles are tried again jointly with the best of a re-screen on their
+   residual, the pair judged by the same rules and each member by what it explains beside the
+   other alone (:func:`_pair_screen`).
 """
 from __future__ import annotations
 
