@@ -134,16 +134,21 @@ def test_held_values_on_a_slow_arm_need_the_drive_and_the_data_trend(recordings)
     97.1 % and good samples lost 0 % with both; without the drive's witness 85.9 % and 0.28 %;
     without the trend 96.6 % and 0.56 %; with neither 34 % and 15.6 % (the holds the gate misses
     are taken, and the filter then refuses the good samples after them). Before the drive's
-    witness: 54 % and 11.7 %."""
-    recall, false, pipe = rates(recordings, "slow sweep", ["held"])
+    witness: 54 % and 11.7 %. These are the witnesses at the sample's own time (the delayed
+    decision off, ``held_defer`` 0); with it on as well: 97.1 %, 0 % lost."""
+    recall_all, false_all, _ = rates(recordings, "slow sweep", ["held"])
+    assert recall_all["held"] >= 0.95 and false_all <= 0.005
+    causal = replace(PipelineSettings(), held_defer=0)
+    recall, false, pipe = rates(recordings, "slow sweep", ["held"], settings=causal)
     assert pipe.counts["encoder:held value found by the drive's motion"] > 0
     assert pipe.counts["encoder:held value found by the data's trend"] > 0
     assert recall["held"] >= 0.95 and false <= 0.005
-    no_drive = replace(PipelineSettings(), held_drive=0.0)
+    assert recall_all["held"] >= recall["held"]
+    no_drive = replace(causal, held_drive=0.0)
     recall_nd, false_nd, pipe_nd = rates(recordings, "slow sweep", ["held"], settings=no_drive)
     assert pipe_nd.counts["encoder:held value found by the drive's motion"] == 0
     assert recall["held"] >= recall_nd["held"] + 0.05
-    neither = replace(PipelineSettings(), held_drive=0.0, held_trend=0.0)
+    neither = replace(causal, held_drive=0.0, held_trend=0.0)
     recall_0, false_0, pipe_0 = rates(recordings, "slow sweep", ["held"], settings=neither)
     assert pipe_0.counts["encoder:held value found by the data's trend"] == 0
     assert recall["held"] >= recall_0["held"] + 0.3 and false < false_0
@@ -350,3 +355,100 @@ def test_every_encoder_sample_gets_one_outcome(recordings):
     assert logged == Counter(counted)
     assert logged["encoder:rejected:out of order"] == 1
     assert dict(pipe.encoder_log)[t[100]] == "rejected:outside the travel"      # NaN: the plausibility check's
+
+
+# -- the delayed decision on runs of repeats (``held_defer``) -----------------------------------------
+def _hold(r, k, n=11):
+    th = r.encoder_theta.copy()
+    th[k:k + n] = th[k - 1]
+    return th
+
+
+def test_a_hold_in_an_impulse_settling_is_rejected_at_the_run_end(recordings):
+    """SYNTHETIC. A value held for 0.11 s while the free arm settles after the impulse (the drive
+    stands still; the arm, at a turning point when the value came, moves 4 counts over the hold):
+    no witness from before the value finds it, the samples after it do (the arm is already off the
+    value when the run ends). With the delayed decision off, the same hold reaches the filter, and
+    the filter then refuses good samples after it (measured: 10 of 10 bad samples rejected, none
+    good; off: 0 of 10, 3 good lost)."""
+    m, plaus, sm, recs = recordings
+    r = recs["impulse"]
+    k = 260
+    th = _hold(r, k)
+    ref = (1.0 + sm.encoder_scale) * r.truth["theta"] + sm.encoder_offset
+    bad = np.zeros(th.size, bool)
+    bad[k:k + 11] = np.abs(th[k:k + 11] - ref[k:k + 11]) > 3.0 * SIGMA
+    assert bad.sum() >= 4
+    _, pipe = run_recording(m, replace(r, encoder_theta=th), plausibility=plaus, log=True)
+    rej = encoder_rejected(pipe, r.encoder_t)
+    assert rej[bad].all()
+    assert pipe.counts["encoder:held value found by the samples after the run"] > 0
+    good = np.ones(th.size, bool)
+    good[k:k + 11] = False
+    assert rej[good].sum() == 0
+    _, off = run_recording(m, replace(r, encoder_theta=th), replace(PipelineSettings(), held_defer=0),
+                           plausibility=plaus, log=True)
+    assert not encoder_rejected(off, r.encoder_t)[bad].all()
+
+
+def test_a_genuine_run_is_held_back_then_released_and_used(recordings):
+    """SYNTHETIC, no corruption: the slow sweep's genuine runs of repeats (a slow arm, the value
+    changing by one count at a time) are held back while open (the filter's newest sample then
+    lags the newest input by more than the glitch filter's lookahead, never by more than the
+    window) and released in order when the value steps by a count: every sample is used, and the
+    estimates come out in stamp order, one per sample."""
+    m, plaus, _, recs = recordings
+    r = recs["slow sweep"]
+    s = PipelineSettings()
+    from vertex_suspension.estimation.pipeline import CornerPipeline, recording_events
+    pipe = CornerPipeline(m, s)
+    pipe.encoder_log = []
+    times, lag = [], []
+    for t, kind, i in recording_events(r):
+        if kind == 0:
+            pipe.push_actuator(t, r.actuator_d[i], r.actuator_velocity[i])
+        elif kind == 1:
+            pipe.push_load_cell(t, r.load_cell_force[i])
+        else:
+            times += [e.t for e in pipe.push_encoder(t, r.encoder_theta[i], r.encoder_velocity[i])]
+            if pipe.estimator.t is not None:
+                lag.append(t - pipe.estimator.t)
+    times += [e.t for e in pipe.flush()]
+    assert encoder_rejected(pipe, r.encoder_t).mean() == 0.0
+    assert np.all(np.diff(times) > 0.0) and len(times) == pipe.counts["encoder:used"]
+    step = float(np.median(np.diff(r.encoder_t)))
+    assert max(lag) > (s.glitch_lookahead + 2) * step          # runs were held back
+    assert max(lag) <= s.held_defer_s + (s.glitch_lookahead + 1) * step + 1e-9
+
+
+def test_the_held_back_run_keeps_stamp_order_across_channels(recordings):
+    """SYNTHETIC, held values on the impulse recording with the load cell: while a run is held
+    back the load-cell samples after it wait, so the filter takes every encoder and load-cell
+    sample in stamp order; the corner never goes stale (its newest accepted encoder sample
+    stays within the stale limit of the newest input)."""
+    from vertex_suspension.estimation.pipeline import CornerPipeline, recording_events
+    from vertex_suspension.estimation.vehicle_estimator import VehicleSettings
+    m, plaus, sm, recs = recordings
+    r = recs["impulse"]
+    th, _, _ = corrupt(r, sm, ["held"], seed=4)
+    pipe = CornerPipeline(m)
+    est = pipe.estimator
+    fed = []
+    add_e, add_l = est.add_encoder, est.add_load_cell
+    est.add_encoder = lambda t, *a, **k: (fed.append(t), add_e(t, *a, **k))[1]
+    est.add_load_cell = lambda t, *a, **k: (fed.append(t), add_l(t, *a, **k))[1]
+    age = []
+    for t, kind, i in recording_events(r):
+        if kind == 0:
+            pipe.push_actuator(t, r.actuator_d[i], r.actuator_velocity[i])
+        elif kind == 1:
+            pipe.push_load_cell(t, r.load_cell_force[i])
+        else:
+            pipe.push_encoder(t, th[i], r.encoder_velocity[i], estimates=False)
+            if pipe.accepted_t["encoder"] is not None:
+                age.append(t - pipe.accepted_t["encoder"])
+    pipe.flush()
+    assert pipe.counts["encoder:held value found by the samples after the run"] > 0
+    assert pipe.counts["load_cell:used"] > 0
+    assert np.all(np.diff(fed) >= 0.0)
+    assert max(age) < VehicleSettings().stale_timeout

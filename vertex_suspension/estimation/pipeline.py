@@ -19,9 +19,11 @@ counted, up to a bounded lock-out. Each rejection is counted with its reason
 sample is not used and the filter predicts across it.
 
 Timing: the glitch filter needs two later encoder samples before it rules on one, so
-estimates are produced for sample k when sample k+2 arrives (20 ms at 100 Hz). Load-cell
-samples wait in a queue and are applied in time order with the released encoder samples, so
-the filter never steps backwards.
+estimates are produced for sample k when sample k+2 arrives (20 ms at 100 Hz). A run of exact
+repeats is held back further until it is judged with the samples after it (``held_defer``: up
+to ``held_defer_s``, 0.155 s; a run longer than ``held_defer_run`` passes). Load-cell samples
+wait in a queue and are applied in time order with the released encoder samples, so the filter
+never steps backwards.
 """
 from __future__ import annotations
 
@@ -127,6 +129,36 @@ class PipelineSettings:
     #: the line's span (the arm seen following the drive; an arm stuck at rest or at a reversal is
     #: not; one that stops while it was following, as in a pin gap, still is). 0: off
     held_drive_follow: float = 0.5
+    #: the delayed decision on runs of repeats (:meth:`CornerPipeline._drain`): a run of exact
+    #: repeats is the only place a held value can hide, so while one is open its samples, and
+    #: every sample after them, are held back from the filter (the load-cell samples after them
+    #: wait too: the filter takes every channel in stamp order), which meanwhile predicts from the
+    #: last sample it used, as it would across rejected ones. When the value changes and
+    #: ``held_after_n`` samples after the run are in, the run is judged with them
+    #: (:meth:`CornerPipeline._run_moved`): the arm moved during it when they all leave the run's
+    #: value the same way by at least ``held_after_jump`` (two counts: a genuine run ends with a
+    #: one-count step), lie on one parabola within ``held_after_res`` (no spike or short bad run
+    #: among them) and the line through the first three, back at the run's last sample, is still
+    #: off the value that way by more than ``held_after_back`` (the arm was already there; a
+    #: genuine run just before an impulse's onset is not, the arm accelerating away); then the
+    #: run's held-back samples are rejected as held. The arm stayed when the first sample after
+    #: the run and that line back at its end are within ``held_after_stay`` of the value (a
+    #: one-count step): the run is genuine and a rejection of its samples by the witnesses from
+    #: before the value is overruled (counted). Otherwise the witnesses from before the value
+    #: decide alone. A run's oldest repeat is released as it is (late) once it is
+    #: ``held_defer_s`` behind the newest sample (holds up to 0.11 s with the five samples after
+    #: them, at 100 Hz), or when more than ``held_defer`` samples are held back; a run longer than
+    #: ``held_defer_run`` (an arm at rest) is genuine and its later repeats pass at once. Bounds:
+    #: ``held_defer_s`` plus the lookahead stays below the stale limit (``stale_timeout``,
+    #: 0.25 s) and within the drive's report history the filter reads (16 reports). 0: off
+    held_defer: int = 32
+    held_defer_s: float = 0.155          #: s
+    held_defer_run: float = 0.3          #: s
+    held_after_n: int = 5
+    held_after_jump: float = 1.5 * ENCODER_LSB     #: rad
+    held_after_back: float = 1.5 * ENCODER_LSB     #: rad
+    held_after_res: float = 1.0 * ENCODER_LSB      #: rad
+    held_after_stay: float = 1.5 * ENCODER_LSB     #: rad
     #: the corner filter's veto of the glitch filter: a sample the glitch filter flags is used
     #: after all when the filter's prediction (state and covariance predicted to its time) has it
     #: within ``glitch_veto`` in normalised innovation squared and within ``glitch_veto_max`` of
@@ -183,6 +215,10 @@ class CornerPipeline:
         self._seq = 0
         #: the newest raw encoder samples (t, x) as pushed, for the held-value gate's lookahead
         self._raw: deque[tuple[float, float]] = deque(maxlen=64)
+        #: the held-back samples of the open run of repeats (released sample, the held-value
+        #: gate's verdict at its own time) and the run's value (``held_defer``)
+        self._pend: list = []
+        self._run_free_x: float | None = None  # a run longer than the window: its repeats pass
         self._hold: float | None = None        # the value being rejected as held
         self._hold_n = 0
         self._hold_free: float | None = None   # a value the lock-out guard let through
@@ -280,6 +316,7 @@ class CornerPipeline:
 
     def flush(self) -> list[CornerEstimate]:
         out = self._process(self.glitch.flush())
+        self._drain(out, True, final=True)      # no samples after the run: released as they came
         while self._queue:
             self._apply_load_cell(heapq.heappop(self._queue))
         return out
@@ -374,6 +411,9 @@ class CornerPipeline:
         i = len(raw) - 1
         while i >= 0 and raw[i][0] != t:
             i -= 1
+        if i + 1 + s.glitch_lookahead < len(raw):
+            # held back (``held_defer``): judged on the raw samples there were at its release
+            raw = list(raw)[:i + 1 + s.glitch_lookahead]
         if i < 1 or raw[i - 1][1] != x:
             # a new value: the filter's rate before it takes any repeat of it (a held value
             # ingested drags the filter's rate down with it)
@@ -660,66 +700,194 @@ class CornerPipeline:
         return ok
 
     def _process(self, released, estimates: bool = True) -> list[CornerEstimate]:
-        out = []
+        out: list[CornerEstimate] = []
         for r in released:
-            while self._queue and self._queue[0][0] < r.t:
-                self._apply_load_cell(heapq.heappop(self._queue))
-            held = self._held(r.t, r.x)
-            agree = self._agree(r.t, r.x) if not held else None
-            if r.glitch and not self._veto(r.t, r.x, r.v):
-                if agree:
-                    # a real new level or motion the glitch filter's past (e.g. a held value it
-                    # took) does not fit: it goes on from these samples
-                    self.counts["encoder:glitch overruled: the refused samples agree with each other"] += 1
-                    self.glitch.rebase(self._refused + [(r.t, r.x)])
-                else:
-                    self._encoder_outcome(r.t, "rejected:glitch", r.x)
-                    continue
-            if held:
-                self._encoder_outcome(r.t, held)
-                continue
-            if self.estimator.t is not None and r.t <= self.estimator.t:
-                self._encoder_outcome(r.t, "rejected:older than the filter")
-                continue
-            est = self.estimator
-            f = est.ufilter
-            gated = f.counts.get("rejected:innovation gate", 0)
-            before = (est.t, f.x.copy(), f.P.copy()) if est.initialised and est.t is not None else None
-            f.recovery_agree = agree
-            recovered = f.counts.get("gate recovery: covariance inflated", 0)
-            used = est.add_encoder(r.t, r.x, r.v)
-            f.recovery_agree = None
-            if agree and used and f.counts.get("gate recovery: covariance inflated", 0) > recovered:
-                # re-seeded on samples that agree: the rate too is theirs (the inflated covariance
-                # alone leaves the filter's old rate, and it refuses the next samples again)
-                est.reseed_rate(self._agree_fit[1], (self._agree_fit[2] / 0.02) ** 2)
-                self.counts["encoder:filter re-seeded on the refused samples"] += 1
-            gated = not used and f.counts.get("rejected:innovation gate", 0) > gated
-            if gated and before is not None and self._manoeuvre(before, r):
-                used, gated = True, False
-                self.counts["encoder:gated sample taken as an impulse (the next samples agree)"] += 1
-            if used:
-                self.accepted_t["encoder"] = r.t
-            if used:
-                self._encoder_outcome(r.t, "used", r.x)
-            elif gated:
-                self._encoder_outcome(r.t, "rejected:innovation gate", r.x)
+            if self._pend or (self._repeat(r) and self._deferrable(r)):
+                # a repeat (or anything after one held back): in order, after its run's decision
+                self._pend.append(r)
             else:
-                self._encoder_outcome(r.t, "rejected:not ready")
-            if self.monitor is not None:
-                self.monitor.observe(self.estimator, "encoder", r.t, used)
-            if self.settings.rest_prior_s > 0.0 and used:
-                self._rest_prior(r.t, r.x)
-            if used and self.estimator.settings.pin_gap > 0.0:
-                self.estimator.member_reversal()
-            if not estimates:
-                continue
-            est = self.estimator.estimate()
-            if est is not None:
-                if self.monitor is not None and not self.monitor.consistent:
-                    est.valid, est.reason = False, self.monitor.message()
-                out.append(est)
+                self._step(r, "", out, estimates)
+        if self._pend:
+            self._drain(out, estimates)
         return out
+
+    def _index(self, t: float) -> int:
+        """The index of the raw sample stamped ``t`` in the raw buffer (-1 if it left it)."""
+        raw = self._raw
+        i = len(raw) - 1
+        while i >= 0 and raw[i][0] != t:
+            i -= 1
+        return i
+
+    def _repeat(self, r) -> bool:
+        """The released sample repeats the raw sample before it exactly."""
+        i = self._index(r.t)
+        return i >= 1 and self._raw[i - 1][1] == r.x and r.x != self._run_free_x
+
+    def _deferrable(self, r) -> bool:
+        """The delayed decision is on (``held_defer``; the held-value gate, ``held_motion``, off
+        turns it off too) and the filter runs."""
+        s, est = self.settings, self.estimator
+        return (s.held_defer > 0 and s.held_defer_s > 0.0 and s.held_motion > 0.0 and est.initialised
+                and est.t is not None)
+
+    def _drain(self, out: list, estimates: bool, final: bool = False) -> None:
+        """Process the held-back samples whose turn has come (see ``held_defer``): a sample that
+        does not repeat the one before it; the samples of a run of repeats once the run has been
+        judged with the ``held_after_n`` samples after it (:meth:`_run_moved`); a run's oldest
+        repeat once it is ``held_defer_s`` behind the newest sample or more than ``held_defer``
+        are held back (released as it is), the whole run once it has lasted ``held_defer_run``
+        (an arm at rest: its later repeats then pass at once). ``final``: everything (the end of
+        the stream), with the witnesses from before the values alone."""
+        s = self.settings
+        pend, raw = self._pend, self._raw
+        while pend:
+            h = pend[0]
+            i = self._index(h.t)
+            if final or i < 1 or raw[i - 1][1] != h.x or h.x == self._run_free_x:
+                self._step(pend.pop(0), "", out, estimates)
+                continue
+            x = h.x
+            n = 1                                   # the run's samples held back
+            while n < len(pend) and pend[n].x == x:
+                n += 1
+            e = i
+            while e + 1 < len(raw) and raw[e + 1][1] == x:
+                e += 1
+            after = list(raw)[e + 1:e + 1 + s.held_after_n]
+            if raw[-1][0] - h.t > s.held_defer_s or len(pend) > s.held_defer:
+                j = i
+                while j > 0 and raw[j - 1][1] == x:
+                    j -= 1
+                if raw[-1][0] - raw[j][0] > s.held_defer_run:
+                    # longer than any hold the gate looks for (an arm at rest): genuine, its
+                    # later repeats pass at once
+                    self._run_free_x = x
+                    for _ in range(n):
+                        self._step(pend.pop(0), "", out, estimates)
+                else:
+                    self._step(pend.pop(0), "", out, estimates)    # the oldest leaves the window
+                continue
+            if len(after) < s.held_after_n:
+                return                              # the run goes on, or too few samples after it yet
+            moved = self._run_moved(x, raw[e][0], after)
+            if moved is None:
+                verdict = ""
+            else:
+                verdict = "rejected:held value" if moved else "genuine"
+            if moved:
+                self.counts["encoder:held value found at the run's end (the samples after it)"] += n
+                # the samples after it are the arm's (checked): the glitch filter's past was the
+                # held value; it goes on from them
+                done = {a for a, _ in after}
+                for q in range(n, len(pend)):
+                    if pend[q].t in done and pend[q].glitch:
+                        self.counts["encoder:glitch overruled: a sample after a held run"] += 1
+                        pend[q] = pend[q]._replace(glitch=False)
+                self.glitch.rebase([(a, b) for a, b in after if any(p.t == a for p in pend[n:])] or after[:1])
+            for _ in range(n):
+                self._step(pend.pop(0), verdict, out, estimates)
+
+    def _run_moved(self, x: float, t_last: float, after: list) -> bool | None:
+        """The delayed decision on a run of repeats of ``x`` ending at ``t_last``: the arm moved
+        during it when the ``held_after_n`` samples ``after`` it all leave ``x`` the same way by at
+        least ``held_after_jump``, lie on one parabola within ``held_after_res`` (no spike or
+        short run of bad samples among them), and the line through the first three, back at
+        ``t_last``, is still off ``x`` that way by more than ``held_after_back``."""
+        s = self.settings
+        ts = [t_last] + [a for a, _ in after]
+        if any(b - a > 0.06 for a, b in zip(ts, ts[1:])):
+            return None
+        fit = line_fit(after[:3], 0.06, 0.0)
+        if fit is None:
+            return None
+        tm, xm, slope, _, _ = fit
+        back = xm + slope * (t_last - tm) - x         # the line after the run, at its last sample
+        if s.held_after_stay > 0.0 and abs(after[0][1] - x) <= s.held_after_stay and abs(back) <= s.held_after_stay:
+            return False                     # the arm was at the value when the run ended
+        sgn = 1.0 if after[0][1] > x else -1.0
+        if min((b - x) * sgn for _, b in after) < s.held_after_jump:
+            return None
+        ta = np.array([a - t_last for a, _ in after])
+        xa = np.array([b for _, b in after])
+        if ta.size >= 4:
+            sc = float(ta[-1])
+            coef = np.polyfit(ta / sc, xa, 2)
+            if float(np.max(np.abs(np.polyval(coef, ta / sc) - xa))) > s.held_after_res:
+                return None
+        return True if back * sgn > s.held_after_back else None
+
+    def _step(self, r, held: str, out: list, estimates: bool) -> None:
+        """One released encoder sample, in stamp order: the load-cell samples before it, the
+        held-value gate (``held``: the delayed decision's verdict, if it found the sample's run
+        held), the glitch filter's flag and its veto, the corner filter."""
+        while self._queue and self._queue[0][0] < r.t:
+            self._apply_load_cell(heapq.heappop(self._queue))
+        if r.x != self._run_free_x:
+            self._run_free_x = None
+        own = self._held(r.t, r.x)
+        if held == "genuine":
+            if own:
+                self.counts["encoder:held value overruled: the samples after the run stay at it"] += 1
+            held = ""
+        else:
+            if held and not own:
+                self.counts["encoder:held value found by the samples after the run"] += 1
+            held = own or held
+        agree = self._agree(r.t, r.x) if not held else None
+        if r.glitch and not self._veto(r.t, r.x, r.v):
+            if agree:
+                # a real new level or motion the glitch filter's past (e.g. a held value it
+                # took) does not fit: it goes on from these samples
+                self.counts["encoder:glitch overruled: the refused samples agree with each other"] += 1
+                self.glitch.rebase(self._refused + [(r.t, r.x)])
+            else:
+                self._encoder_outcome(r.t, "rejected:glitch", r.x)
+                return
+        if held:
+            self._encoder_outcome(r.t, held)
+            return
+        if self.estimator.t is not None and r.t <= self.estimator.t:
+            self._encoder_outcome(r.t, "rejected:older than the filter")
+            return
+        est = self.estimator
+        f = est.ufilter
+        gated = f.counts.get("rejected:innovation gate", 0)
+        before = (est.t, f.x.copy(), f.P.copy()) if est.initialised and est.t is not None else None
+        f.recovery_agree = agree
+        recovered = f.counts.get("gate recovery: covariance inflated", 0)
+        used = est.add_encoder(r.t, r.x, r.v)
+        f.recovery_agree = None
+        if agree and used and f.counts.get("gate recovery: covariance inflated", 0) > recovered:
+            # re-seeded on samples that agree: the rate too is theirs (the inflated covariance
+            # alone leaves the filter's old rate, and it refuses the next samples again)
+            est.reseed_rate(self._agree_fit[1], (self._agree_fit[2] / 0.02) ** 2)
+            self.counts["encoder:filter re-seeded on the refused samples"] += 1
+        gated = not used and f.counts.get("rejected:innovation gate", 0) > gated
+        if gated and before is not None and self._manoeuvre(before, r):
+            used, gated = True, False
+            self.counts["encoder:gated sample taken as an impulse (the next samples agree)"] += 1
+        if used:
+            self.accepted_t["encoder"] = r.t
+        if used:
+            self._encoder_outcome(r.t, "used", r.x)
+        elif gated:
+            self._encoder_outcome(r.t, "rejected:innovation gate", r.x)
+        else:
+            self._encoder_outcome(r.t, "rejected:not ready")
+        if self.monitor is not None:
+            self.monitor.observe(self.estimator, "encoder", r.t, used)
+        if self.settings.rest_prior_s > 0.0 and used:
+            self._rest_prior(r.t, r.x)
+        if used and self.estimator.settings.pin_gap > 0.0:
+            self.estimator.member_reversal()
+        if not estimates:
+            return
+        est = self.estimator.estimate()
+        if est is not None:
+            if self.monitor is not None and not self.monitor.consistent:
+                est.valid, est.reason = False, self.monitor.message()
+            out.append(est)
 
 
 #: the kinds of :func:`recording_events`

@@ -68,6 +68,9 @@ PARAMETERS: tuple[Param, ...] = (
     Param("held_drive", float(1.05 * 2.0 * np.pi / 2**13), "rad", "encoder held-value gate, the drive's witness: a "
           "repeated value is held when the drive, through the kinematics, moved the arm more than this (less 15 %) "
           "since the value came (0: off)", 0.0, 0.1),
+    Param("held_defer_s", 0.155, "s", "encoder held-value gate, the delayed decision: the repeats of an open run "
+          "are held back from the filter up to this long and judged with the samples after the run; keep it "
+          "below stale_timeout less 0.05 s (0: off)", 0.0, 0.5),
     Param("load_cell_repeat_held", True, "-", "a load-cell value repeating the previous one bit for bit is rejected as "
           "held (false: off, for a coarsely quantised cell)"),
     Param("glitch_veto", 9.0, "-", "a glitch-flagged encoder sample is used when within this normalised innovation "
@@ -133,6 +136,10 @@ def check(values: Mapping[str, Any]) -> str:
             and values["watchdog_period"] > values["stale_timeout"]:
         return (f"watchdog_period: {values['watchdog_period']} s is longer than stale_timeout "
                 f"{values['stale_timeout']} s: the watchdog could not meet the timeout")
+    if "held_defer_s" in values and "stale_timeout" in values \
+            and values["held_defer_s"] + 0.05 > values["stale_timeout"]:
+        return (f"held_defer_s: {values['held_defer_s']} s held back (plus the samples after the run) would "
+                f"leave a corner without accepted data for longer than stale_timeout {values['stale_timeout']} s")
     if "config_path" in values and values["config_path"]:
         try:
             load_config(values["config_path"])
@@ -185,6 +192,7 @@ def build(values: Mapping[str, Any]):
     pipe = replace(PipelineSettings(), estimator=est, glitch_k=float(v["glitch_k"]),
                    held_motion=float(v["held_motion"]), glitch_veto=float(v["glitch_veto"]),
                    held_drive=float(v["held_drive"]), load_cell_repeat_held=bool(v["load_cell_repeat_held"]),
+                   held_defer_s=float(v["held_defer_s"]),
                    monitor=MonitorSettings() if v["model_monitor"] else None,
                    rest_prior_s=float(v["rest_prior_s"]))
     margins = replace(MarginSettings(), strap_tension_rating=float(v["strap_tension_rating"]),
