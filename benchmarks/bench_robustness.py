@@ -27,12 +27,16 @@ cell's outcome per sample from ``pipe.load_cell_log``): recall over the bad samp
 quantisation (LSB / sqrt 12) and a sample's error is taken against what a perfect encoder reads
 (the truth before quantisation); good samples are those not corrupted. Encoder samples go through
 the pipeline the node and the replay run (``pipeline.run_recording``: the plausibility check, the
-streaming glitch filter with the corner filter's veto, the held-value gate (the filter's rate or
-the data's own trend as witnesses), the corner filter's innovation gate with the impulse
-hypothesis and the consistent gate recovery), each sample's outcome logged; a sample is counted
-rejected for any reason, start-up included. Recall is counted over the corrupted samples whose
-error exceeds 3 noise sigma only (a held sample still within a count of the truth is neither
-recalled nor missed, nor counted as good). ``outlier_false_rejection_encoder_good_clean_*``: the
+streaming glitch filter with the corner filter's veto, the held-value gate (the filter's rate,
+the data's own trend or the drive's motion as witnesses from before the value, and the delayed
+decision on runs of repeats with the samples after the run), the corner filter's innovation gate
+with the impulse hypothesis and the consistent gate recovery), each sample's outcome logged; a
+sample is counted rejected for any reason, start-up included, and only where it never reached
+the filter (a held-back run is used or rejected once it is judged);
+``outlier_encoder_held_counts_*``: the held-value gate's counts, by how the values were found.
+Recall is counted over the corrupted samples whose error exceeds 3 noise sigma only (a held
+sample still within a count of the truth is neither recalled nor missed, nor counted as good).
+``outlier_false_rejection_encoder_good_clean_*``: the
 same on the clean recording, what the filter rejects with no corruption at all;
 ``outlier_encoder_good_lost_by_reason_*``: the good samples lost, by the reason logged and, on the
 impulses, by phase. The actuator goes through its causal gate; the load cell through the corner
@@ -254,6 +258,7 @@ def _outliers(seed: int = 5):
     for cond, scs in scen.items():
         tally: dict = {}
         lost: dict = {}
+        found: dict = {}
         for i, sc in enumerate(scs):
             sm = SensorModel(glitches=False)
             r = record(m, sc, sm, seed=i)
@@ -268,6 +273,11 @@ def _outliers(seed: int = 5):
             # filter, held-value gate, the corner filter's innovation gate), sample by sample
             _, pipe = run_recording(m, _replace(r, encoder_theta=th), plausibility=plaus, log=True)
             flagged = encoder_rejected(pipe, t)
+            # how the held values were found (a sample is counted rejected only where it never
+            # reached the filter: the delayed decision holds a run back until it is judged)
+            for kk, v in pipe.counts.items():
+                if kk.startswith("encoder:held value"):
+                    found[kk[len("encoder:"):]] = found.get(kk[len("encoder:"):], 0) + v
             _, pipe0 = run_recording(m, r, plausibility=plaus, log=True)
             a, b = tally.get("encoder_good_clean", (0, 0))
             tally["encoder_good_clean"] = (a + int(encoder_rejected(pipe0, t).sum()), b + n)
@@ -359,6 +369,7 @@ def _outliers(seed: int = 5):
             res[f"outlier_{'false_rejection' if '_good' in key else 'recall'}_{key}_{cond}"] = \
                 round(a / b, 4) if b else None
         res[f"outlier_encoder_good_lost_by_reason_{cond}"] = dict(sorted(lost.items()))
+        res[f"outlier_encoder_held_counts_{cond}"] = dict(sorted(found.items()))
     _CACHE["out"] = res
     return res
 
