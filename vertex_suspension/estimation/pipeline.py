@@ -776,7 +776,7 @@ class CornerPipeline:
             else:
                 verdict = "rejected:held value" if moved else "genuine"
             if moved:
-                self.counts["encoder:held value found at the run's end (the samples after it)"] += n
+                self.counts["encoder:held value in a run the samples after it judged moved"] += n
                 # the samples after it are the arm's (checked): the glitch filter's past was the
                 # held value; it goes on from them
                 done = {a for a, _ in after}
