@@ -135,7 +135,8 @@ def test_held_values_on_a_slow_arm_need_the_drive_and_the_data_trend(recordings)
     without the trend 96.6 % and 0.56 %; with neither 34 % and 15.6 % (the holds the gate misses
     are taken, and the filter then refuses the good samples after them). Before the drive's
     witness: 54 % and 11.7 %. These are the witnesses at the sample's own time (the delayed
-    decision off, ``held_defer`` 0); with it on as well: 97.1 %, 0 % lost."""
+    decision off, ``held_defer`` 0: measured again with it, 95.6 % and 0 %); with the delayed
+    decision on as well: 97.1 % and 0 %."""
     recall_all, false_all, _ = rates(recordings, "slow sweep", ["held"])
     assert recall_all["held"] >= 0.95 and false_all <= 0.005
     causal = replace(PipelineSettings(), held_defer=0)
@@ -178,11 +179,12 @@ def test_held_values_during_an_impulse(recordings):
     before the value, and the drive, the third one, stands still). Measured: recall 85.5 %, good
     samples lost 2.5 % (two genuine repeats of a count just before a hold of that same value, which
     the filter's rate calls held, three after the hold at the onset and a few after a hold the
-    filter took); unchanged by the drive's witness.
+    filter took); unchanged by the drive's witness. That was before the delayed decision on runs of
+    repeats (``held_defer``, the samples after the run as witnesses): with it 92.1 % and 1.4 %.
     The target (99 %, 0.5 %) is not met here: a regression guard with a margin."""
     recall, false, pipe = rates(recordings, "impulse", ["held"])
-    assert recall["held"] >= 0.8
-    assert false <= 0.04
+    assert recall["held"] >= 0.88
+    assert false <= 0.02
     assert pipe.counts["encoder:rejected:held value"] > 0
 
 
