@@ -411,9 +411,9 @@ class CornerPipeline:
         i = len(raw) - 1
         while i >= 0 and raw[i][0] != t:
             i -= 1
-        if i + 1 + s.glitch_lookahead < len(raw):
-            # held back (``held_defer``): judged on the raw samples there were at its release
-            raw = list(raw)[:i + 1 + s.glitch_lookahead]
+        # the newest raw sample there was at its release (later ones arrived while it was held
+        # back, ``held_defer``: it is judged on what there was then)
+        end = min(i + s.glitch_lookahead, len(raw) - 1)
         if i < 1 or raw[i - 1][1] != x:
             # a new value: the filter's rate before it takes any repeat of it (a held value
             # ingested drags the filter's rate down with it)
@@ -432,9 +432,9 @@ class CornerPipeline:
             # the filter's rate is trusted only while it has taken every sample for a while
             # (one pulled by a glitch it took would call the data that follow held)
             return ""
-        if len(raw) - 1 - i < s.glitch_lookahead:
+        if end - i < s.glitch_lookahead:
             return ""
-        for j in range(i + 1, len(raw)):
+        for j in range(i + 1, end + 1):
             if raw[j][1] != x:
                 return ""
         first = i - 1
@@ -446,7 +446,7 @@ class CornerPipeline:
             # the data have held this value for long and the filter says the arm moves: the
             # filter is wrong (pulled by something it took), not the data
             return ""
-        t_new = raw[-1][0]
+        t_new = raw[end][0]
         by_rate = rep <= s.held_within and self._run_rate * (t_new - raw[first][0]) > s.held_motion
         by_trend = False
         # the drive as a witness (its own, or the line's smaller margin) unless an arm held while
@@ -754,7 +754,7 @@ class CornerPipeline:
             e = i
             while e + 1 < len(raw) and raw[e + 1][1] == x:
                 e += 1
-            after = list(raw)[e + 1:e + 1 + s.held_after_n]
+            after = [raw[q] for q in range(e + 1, min(e + 1 + s.held_after_n, len(raw)))]
             if raw[-1][0] - h.t > s.held_defer_s or len(pend) > s.held_defer:
                 j = i
                 while j > 0 and raw[j - 1][1] == x:
