@@ -29,7 +29,8 @@ quantisation (LSB / sqrt 12) and a sample's error is taken against what a perfec
 the pipeline the node and the replay run (``pipeline.run_recording``: the plausibility check, the
 streaming glitch filter with the corner filter's veto, the held-value gate (the filter's rate,
 the data's own trend or the drive's motion as witnesses from before the value, and the delayed
-decision on runs of repeats with the samples after the run), the corner filter's innovation gate
+decision on runs of repeats with the samples after the run, ``held_defer_s`` 0.155 s, off by
+default in the node: on here unless ``--no-defer``), the corner filter's innovation gate
 with the impulse hypothesis and the consistent gate recovery), each sample's outcome logged; a
 sample is counted rejected for any reason, start-up included, and only where it never reached
 the filter (a held-back run is used or rejected once it is judged);
@@ -47,6 +48,7 @@ from the model the estimator runs: this shows the handling of the shapes, not ac
     python benchmarks/bench_robustness.py              # all figures, JSON
     python benchmarks/bench_robustness.py --outliers   # the outlier figures only
     python benchmarks/bench_robustness.py --outliers --seed 9   # the glitches drawn from another seed (5 by default)
+    python benchmarks/bench_robustness.py --outliers --no-defer # the delayed decision on runs of repeats off
 """
 from __future__ import annotations
 
@@ -236,18 +238,25 @@ def _scenarios(m):
                         for th, mag in ((5.0, 5000.0), (15.0, 6000.0), (25.0, 4000.0))]}
 
 
-def _outliers(seed: int = 5):
+def _outliers(seed: int = 5, defer: bool = True):
     if "out" in _CACHE:
         return _CACHE["out"]
     from vertex_suspension.estimation import admission as A
     from dataclasses import replace as _replace
 
     from vertex_suspension.estimation.glitch import make_channel_guard
-    from vertex_suspension.estimation.pipeline import encoder_rejected, run_recording
+    from vertex_suspension.estimation.pipeline import HELD_DEFER_S, PipelineSettings, encoder_rejected
+    from vertex_suspension.estimation.pipeline import run_recording as _run
     from vertex_suspension.model import units as u
     from vertex_suspension.model.dynamics import CornerModel
     from vertex_suspension.model.params import load_config
     from vertex_suspension.sim.synthetic import SensorModel, record
+
+    # the delayed decision on runs of repeats on (off by default in the node and the replay)
+    st = _replace(PipelineSettings(), held_defer_s=0.0 if defer is False else HELD_DEFER_S)
+
+    def run_recording(m_, rec, **kw):
+        return _run(m_, rec, st, **kw)
 
     cfg = load_config()
     m = CornerModel(cfg.corner("fr"))
@@ -388,7 +397,7 @@ BENCHMARKS = {
 def main() -> int:
     seed = int(sys.argv[sys.argv.index("--seed") + 1]) if "--seed" in sys.argv else 5
     if "--outliers" in sys.argv:
-        print(json.dumps(_outliers(seed), indent=2))
+        print(json.dumps(_outliers(seed, "--no-defer" not in sys.argv), indent=2))
         return 0
     out = {k: f() for k, f in BENCHMARKS.items()}
     out.update(_outliers(seed))

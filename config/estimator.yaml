@@ -39,8 +39,8 @@
     held_motion: 0.0011504855909142309
     # encoder held-value gate, the drive's witness: a repeated value is held when the drive, through the kinematics, moved the arm more than this (less 15 %) since the value came (0: off) [rad] (0.0 .. 0.1)
     held_drive: 0.0008053399136399616
-    # encoder held-value gate, the delayed decision: the repeats of an open run are held back from the filter up to this long and judged with the samples after the run; keep it below stale_timeout less 0.05 s (0: off) [s] (0.0 .. 0.5)
-    held_defer_s: 0.155
+    # encoder held-value gate, the delayed decision: the repeats of an open run are held back from the filter up to this long and judged with the samples after the run (0.155 as measured; the outputs meanwhile are nowcasts over the held-back time); keep it below stale_timeout less 0.05 s (0: off) [s] (0.0 .. 0.5)
+    held_defer_s: 0.0
     # a load-cell value repeating the previous one bit for bit is rejected as held (false: off, for a coarsely quantised cell) [-]
     load_cell_repeat_held: true
     # a glitch-flagged encoder sample is used when within this normalised innovation squared of the filter's prediction (and 3 counts; 0: off) [-] (0.0 .. 100.0)

@@ -24,11 +24,13 @@ import pytest
 
 from vertex_suspension.estimation.admission import AdmissionSettings, Plausibility
 from vertex_suspension.estimation.glitch import ENCODER_LSB
-from vertex_suspension.estimation.pipeline import PipelineSettings, encoder_rejected, run_recording
+from vertex_suspension.estimation.pipeline import HELD_DEFER_S, PipelineSettings, encoder_rejected, run_recording
 from vertex_suspension.model.dynamics import CornerModel
 from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record, sweep_scenario
 
 SIGMA = ENCODER_LSB / math.sqrt(12.0)
+#: the delayed decision on runs of repeats on (off by default in the node and the replay)
+DEFER = replace(PipelineSettings(), held_defer_s=HELD_DEFER_S)
 
 
 @pytest.fixture(scope="module")
@@ -135,11 +137,11 @@ def test_held_values_on_a_slow_arm_need_the_drive_and_the_data_trend(recordings)
     without the trend 96.6 % and 0.56 %; with neither 34 % and 15.6 % (the holds the gate misses
     are taken, and the filter then refuses the good samples after them). Before the drive's
     witness: 54 % and 11.7 %. These are the witnesses at the sample's own time (the delayed
-    decision off, ``held_defer`` 0: measured again with it, 95.6 % and 0 %); with the delayed
-    decision on as well: 97.1 % and 0 %."""
-    recall_all, false_all, _ = rates(recordings, "slow sweep", ["held"])
+    decision off, its default: measured again with it, 95.6 % and 0 %); with the delayed decision
+    on as well: 97.1 % and 0 %."""
+    recall_all, false_all, _ = rates(recordings, "slow sweep", ["held"], settings=DEFER)
     assert recall_all["held"] >= 0.95 and false_all <= 0.005
-    causal = replace(PipelineSettings(), held_defer=0)
+    causal = PipelineSettings()
     recall, false, pipe = rates(recordings, "slow sweep", ["held"], settings=causal)
     assert pipe.counts["encoder:held value found by the drive's motion"] > 0
     assert pipe.counts["encoder:held value found by the data's trend"] > 0
@@ -180,9 +182,12 @@ def test_held_values_during_an_impulse(recordings):
     samples lost 2.5 % (two genuine repeats of a count just before a hold of that same value, which
     the filter's rate calls held, three after the hold at the onset and a few after a hold the
     filter took); unchanged by the drive's witness. That was before the delayed decision on runs of
-    repeats (``held_defer``, the samples after the run as witnesses): with it 92.1 % and 1.4 %.
-    The target (99 %, 0.5 %) is not met here: a regression guard with a margin."""
+    repeats (``held_defer_s``, the samples after the run as witnesses, off by default): with it
+    92.1 % and 1.4 %. The target (99 %, 0.5 %) is not met here: a regression guard with a margin."""
     recall, false, pipe = rates(recordings, "impulse", ["held"])
+    assert recall["held"] >= 0.8
+    assert false <= 0.04
+    recall, false, pipe = rates(recordings, "impulse", ["held"], settings=DEFER)
     assert recall["held"] >= 0.88
     assert false <= 0.02
     assert pipe.counts["encoder:rejected:held value"] > 0
@@ -381,15 +386,14 @@ def test_a_hold_in_an_impulse_settling_is_rejected_at_the_run_end(recordings):
     bad = np.zeros(th.size, bool)
     bad[k:k + 11] = np.abs(th[k:k + 11] - ref[k:k + 11]) > 3.0 * SIGMA
     assert bad.sum() >= 4
-    _, pipe = run_recording(m, replace(r, encoder_theta=th), plausibility=plaus, log=True)
+    _, pipe = run_recording(m, replace(r, encoder_theta=th), DEFER, plausibility=plaus, log=True)
     rej = encoder_rejected(pipe, r.encoder_t)
     assert rej[bad].all()
     assert pipe.counts["encoder:held value found by the samples after the run"] > 0
     good = np.ones(th.size, bool)
     good[k:k + 11] = False
     assert rej[good].sum() == 0
-    _, off = run_recording(m, replace(r, encoder_theta=th), replace(PipelineSettings(), held_defer=0),
-                           plausibility=plaus, log=True)
+    _, off = run_recording(m, replace(r, encoder_theta=th), plausibility=plaus, log=True)
     assert not encoder_rejected(off, r.encoder_t)[bad].all()
 
 
@@ -401,7 +405,7 @@ def test_a_genuine_run_is_held_back_then_released_and_used(recordings):
     estimates come out in stamp order, one per sample."""
     m, plaus, _, recs = recordings
     r = recs["slow sweep"]
-    s = PipelineSettings()
+    s = DEFER
     from vertex_suspension.estimation.pipeline import CornerPipeline, recording_events
     pipe = CornerPipeline(m, s)
     pipe.encoder_log = []
@@ -433,7 +437,7 @@ def test_the_held_back_run_keeps_stamp_order_across_channels(recordings):
     m, plaus, sm, recs = recordings
     r = recs["impulse"]
     th, _, _ = corrupt(r, sm, ["held"], seed=4)
-    pipe = CornerPipeline(m)
+    pipe = CornerPipeline(m, DEFER)
     est = pipe.estimator
     fed = []
     add_e, add_l = est.add_encoder, est.add_load_cell

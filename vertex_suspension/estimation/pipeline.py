@@ -20,8 +20,9 @@ sample is not used and the filter predicts across it.
 
 Timing: the glitch filter needs two later encoder samples before it rules on one, so
 estimates are produced for sample k when sample k+2 arrives (20 ms at 100 Hz). A run of exact
-repeats is held back further until it is judged with the samples after it (``held_defer``: up
-to ``held_defer_s``, 0.155 s; a run longer than ``held_defer_run`` passes). Load-cell samples
+repeats is held back further until it is judged with the samples after it where the delayed
+decision is on (``held_defer_s``, off by default; :data:`HELD_DEFER_S`, 0.155 s; a run longer
+than ``held_defer_run`` passes). Load-cell samples
 wait in a queue and are applied in time order with the released encoder samples, so the filter
 never steps backwards.
 """
@@ -38,6 +39,11 @@ from ..model.dynamics import CornerModel
 from .corner import CornerEstimate, CornerEstimator, EstimatorSettings
 from .glitch import ENCODER_LSB, HeldWhileDriven, StuckDetector, line_fit, make_channel_guard, make_glitch_filter
 from .monitor import CornerMonitor, MonitorSettings
+
+
+#: the delayed decision's window as measured (``PipelineSettings.held_defer_s``): holds up to
+#: 0.11 s with the five samples after them, at 100 Hz
+HELD_DEFER_S = 0.155
 
 
 @dataclass
@@ -150,9 +156,13 @@ class PipelineSettings:
     #: them, at 100 Hz), or when more than ``held_defer`` samples are held back; a run longer than
     #: ``held_defer_run`` (an arm at rest) is genuine and its later repeats pass at once. Bounds:
     #: ``held_defer_s`` plus the lookahead stays below the stale limit (``stale_timeout``,
-    #: 0.25 s) and within the drive's report history the filter reads (16 reports). 0: off
+    #: 0.25 s) and within the drive's report history the filter reads (16 reports). Off by
+    #: default (``held_defer_s`` 0; :data:`HELD_DEFER_S` is the setting measured): while a run is
+    #: held back the outputs are nowcasts over up to 0.175 s, and their cost grows with the span
+    #: (measured on the 300 s four-corner sweep replay: the frames' compiled nowcast 4.1 -> 6.8 s
+    #: of CPU, the swingarm messages 14.2 -> 17.3 s)
     held_defer: int = 32
-    held_defer_s: float = 0.155          #: s
+    held_defer_s: float = 0.0            #: s (0: off; on: :data:`HELD_DEFER_S`)
     held_defer_run: float = 0.3          #: s
     held_after_n: int = 5
     held_after_jump: float = 1.5 * ENCODER_LSB     #: rad

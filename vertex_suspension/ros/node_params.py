@@ -68,9 +68,10 @@ PARAMETERS: tuple[Param, ...] = (
     Param("held_drive", float(1.05 * 2.0 * np.pi / 2**13), "rad", "encoder held-value gate, the drive's witness: a "
           "repeated value is held when the drive, through the kinematics, moved the arm more than this (less 15 %) "
           "since the value came (0: off)", 0.0, 0.1),
-    Param("held_defer_s", 0.155, "s", "encoder held-value gate, the delayed decision: the repeats of an open run "
-          "are held back from the filter up to this long and judged with the samples after the run; keep it "
-          "below stale_timeout less 0.05 s (0: off)", 0.0, 0.5),
+    Param("held_defer_s", 0.0, "s", "encoder held-value gate, the delayed decision: the repeats of an open run "
+          "are held back from the filter up to this long and judged with the samples after the run (0.155 as "
+          "measured; the outputs meanwhile are nowcasts over the held-back time); keep it below stale_timeout "
+          "less 0.05 s (0: off)", 0.0, 0.5),
     Param("load_cell_repeat_held", True, "-", "a load-cell value repeating the previous one bit for bit is rejected as "
           "held (false: off, for a coarsely quantised cell)"),
     Param("glitch_veto", 9.0, "-", "a glitch-flagged encoder sample is used when within this normalised innovation "
