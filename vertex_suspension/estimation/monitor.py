@@ -51,6 +51,10 @@ class MonitorSettings:
     window: int = 200            #: updates in the window (2 s at 100 Hz)
     min_samples: int = 100       #: evaluate once the window holds this many
     skip_manoeuvre: tuple[str, ...] = ("encoder",)   #: streams not counted in the manoeuvre window
+    #: streams whose manoeuvre-window samples count in the NIS test only, not in the whiteness
+    #: test or the CUSUM (the filter lets its torque state catch up there: innovations of one
+    #: sign for a few samples are expected, their size is not)
+    nis_only_manoeuvre: tuple[str, ...] = ("load_cell",)
     lags: int = 3                #: whiteness: lags 1..lags
     clip: float = 9.0            #: per-sample NIS (and |e|^2) clip
     every: int = 10              #: evaluate every this many updates
@@ -58,6 +62,15 @@ class MonitorSettings:
     error_z: float = 6.0
     error_after: int = 3         #: consecutive evaluations above error_z before ERROR
     clear_after: int = 30        #: consecutive evaluations below warn_z before back to OK
+    #: the innovation-mean CUSUM's streams (empty: off); see :class:`InnovationMonitor`
+    cusum_streams: tuple[str, ...] = ()
+    cusum_k: float = 0.5         #: CUSUM drift (reference value) in units of the normalised innovation
+    #: CUSUM threshold, z_mean = error_z * g / cusum_h; 14 with k = 0.5: a mean time to a false
+    #: alarm of about 10 h on white unit innovations at 100 Hz (Siegmund's approximation)
+    cusum_h: float = 14.0
+    #: count a sample in the CUSUM only while the filter's swingarm rate exceeds this [rad/s]
+    #: (0: every sample)
+    cusum_min_rate: float = 0.0
 
 
 def _clipped_chi2_moments(c: float) -> tuple[float, float]:
@@ -87,15 +100,19 @@ class InnovationMonitor(_Levelled):
     """One corner's monitor. Feed :meth:`push` with each encoder update's normalised
     innovation (nan where none), read :attr:`level`, :attr:`z_nis`, :attr:`z_white`."""
 
-    def __init__(self, settings: MonitorSettings | None = None):
+    def __init__(self, settings: MonitorSettings | None = None, stream: str = ""):
         self.settings = settings or MonitorSettings()
         s = self.settings
+        self.stream = stream
+        self.cusum = stream in s.cusum_streams
         self._mu, self._sd = _clipped_chi2_moments(s.clip)
         self._e = np.zeros(s.window)
+        self._w = np.ones(s.window)       # 1: the sample counts in the whiteness test
         self.reset()
 
     def reset(self) -> None:
         self._e[:] = 0.0
+        self._w[:] = 1.0
         self._n = 0              # samples held (<= window)
         self._i = 0              # next write position
         self._since = 0
@@ -104,19 +121,30 @@ class InnovationMonitor(_Levelled):
         self.level = OK
         self.z_nis = 0.0
         self.z_white = 0.0
+        self.z_mean = 0.0
+        self._g_pos = 0.0        # the CUSUM's two sides
+        self._g_neg = 0.0
         self.alarms = 0          #: transitions into ERROR
         self.first_alarm = math.nan
         self.t = math.nan
 
-    def push(self, e: float, skip: bool = False, t: float = math.nan) -> None:
+    def push(self, e: float, skip: bool = False, t: float = math.nan, rate: float = math.nan,
+             nis_only: bool = False) -> None:
         """One update: ``e`` = innovation / sqrt(S) (a gated sample: +sqrt(NIS), it is
-        clipped); ``skip``: inside the filter's manoeuvre window (not counted)."""
+        clipped); ``skip``: inside the filter's manoeuvre window (not counted); ``rate``: the
+        filter's swingarm rate [rad/s] (the CUSUM's excitation condition; nan: unknown, counted);
+        ``nis_only``: counted in the NIS test only (not in the whiteness test or the CUSUM)."""
         self.t = t
         if skip or not math.isfinite(e):
             return
         s = self.settings
         lim = math.sqrt(s.clip)
-        self._e[self._i] = min(max(e, -lim), lim)
+        e = min(max(e, -lim), lim)
+        if self.cusum and not nis_only and not abs(rate) < s.cusum_min_rate:
+            self._g_pos = max(0.0, self._g_pos + e - s.cusum_k)
+            self._g_neg = max(0.0, self._g_neg - e - s.cusum_k)
+        self._w[self._i] = 0.0 if nis_only else 1.0
+        self._e[self._i] = e
         self._i = (self._i + 1) % s.window
         self._n = min(self._n + 1, s.window)
         self._since += 1
@@ -124,15 +152,22 @@ class InnovationMonitor(_Levelled):
             self._since = 0
             self._evaluate()
 
+    @property
+    def z(self) -> float:
+        """The largest of the stream's standardised statistics."""
+        return max(self.z_nis, self.z_white, self.z_mean)
+
     def _evaluate(self) -> None:
         s = self.settings
         e = np.roll(self._e, -self._i)[s.window - self._n:]    # oldest first
         n = e.size
         nis = e * e
         self.z_nis = float((nis.mean() - self._mu) / (self._sd / math.sqrt(n)))
-        c = sum(float(np.dot(e[lag:], e[:-lag])) / (n - lag) for lag in range(1, s.lags + 1))
+        ew = e * np.roll(self._w, -self._i)[s.window - self._n:]     # NIS-only samples: no products
+        c = sum(float(np.dot(ew[lag:], ew[:-lag])) / (n - lag) for lag in range(1, s.lags + 1))
         self.z_white = float(math.sqrt(n) * c / math.sqrt(s.lags))
-        z = max(self.z_nis, self.z_white)
+        self.z_mean = s.error_z * max(self._g_pos, self._g_neg) / s.cusum_h if self.cusum else 0.0
+        z = max(self.z_nis, self.z_white, self.z_mean)
         if z > s.error_z:
             self._above += 1
         else:
@@ -160,7 +195,7 @@ class CornerMonitor(_Levelled):
 
     def __init__(self, settings: MonitorSettings | None = None):
         self.settings = settings or MonitorSettings()
-        self.streams = {s: InnovationMonitor(self.settings) for s in self.STREAMS}
+        self.streams = {s: InnovationMonitor(self.settings, s) for s in self.STREAMS}
 
     def reset(self) -> None:
         for m in self.streams.values():
@@ -168,17 +203,29 @@ class CornerMonitor(_Levelled):
 
     def observe(self, estimator, stream: str, t: float, accepted: bool) -> None:
         """After an update of ``stream`` by a :class:`~.corner.CornerEstimator`: its NIS, the
-        innovation's sign where it was accepted, and whether it fell in the manoeuvre window."""
+        innovation's sign where it was accepted, whether it fell in the manoeuvre window, and
+        the filter's swingarm rate."""
+        e, manoeuvre = self.normalised(estimator, stream, t, accepted)
+        if e is None:
+            return
+        rate = float(np.ravel(estimator.ufilter.x)[1]) if self.streams[stream].cusum else math.nan
+        st = self.settings
+        self.streams[stream].push(e, manoeuvre and stream in st.skip_manoeuvre, t, rate,
+                                  manoeuvre and stream in st.nis_only_manoeuvre)
+
+    @staticmethod
+    def normalised(estimator, stream: str, t: float, accepted: bool) -> tuple[float | None, bool]:
+        """The monitor's input of one update: the normalised innovation (None: no NIS) and
+        whether the update fell in the filter's manoeuvre window."""
         nis = estimator.last_nis.get(stream, math.nan)
         if not math.isfinite(nis):
-            return
+            return None, False
         sign = 1.0
         if accepted:
             y = estimator.ufilter.y
             sign = -1.0 if float(np.ravel(y)[0]) < 0.0 else 1.0
-        skip = stream in self.settings.skip_manoeuvre and (
-            getattr(estimator, "_boost_left", 0) > 0 or t < getattr(estimator, "_freeze_until", -math.inf))
-        self.streams[stream].push(sign * math.sqrt(max(nis, 0.0)), skip, t)
+        manoeuvre = getattr(estimator, "_boost_left", 0) > 0 or t < getattr(estimator, "_freeze_until", -math.inf)
+        return sign * math.sqrt(max(nis, 0.0)), bool(manoeuvre)
 
     @property
     def level(self) -> int:
@@ -194,19 +241,21 @@ class CornerMonitor(_Levelled):
         return min(t) if t else math.nan
 
     def statistic(self) -> dict[str, float]:
-        """The current test statistics, for /diagnostics."""
+        """The current test statistics, for /diagnostics (``z_mean`` where the CUSUM is on)."""
         out = {}
         for name, m in self.streams.items():
             out[f"{name} z_nis"] = m.z_nis
             out[f"{name} z_white"] = m.z_white
+            if m.cusum:
+                out[f"{name} z_mean"] = m.z_mean
         return out
 
     def value(self) -> float:
         """``c/model_consistency``: the largest standardised statistic (0 while too few samples)."""
-        return max(max(m.z_nis, m.z_white) for m in self.streams.values())
+        return max(m.z for m in self.streams.values())
 
     def message(self) -> str:
-        worst = max(self.streams.items(), key=lambda kv: max(kv[1].z_nis, kv[1].z_white))
-        name, m = worst
+        name, m = max(self.streams.items(), key=lambda kv: kv[1].z)
+        mean = f", z_mean {m.z_mean:.1f}" if m.cusum else ""
         return (f"model {'inconsistent' if self.level == ERROR else 'consistent'}: {name} "
-                f"z_nis {m.z_nis:.1f}, z_white {m.z_white:.1f}")
+                f"z_nis {m.z_nis:.1f}, z_white {m.z_white:.1f}{mean}")

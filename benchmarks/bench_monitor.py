@@ -1,0 +1,108 @@
+"""Cost of the model-gap monitor's statistics and of a second model in parallel (SYNTHETIC data).
+
+``monitor_step_ms_median_before`` / ``_after``: per 100 Hz tick, the four corners' samples
+through their pipelines plus the output frames (as ``bench_honesty_speed``), with the monitor's
+NIS and whiteness tests only (before) and with the innovation-mean CUSUM on as well
+(:data:`MONITOR_AFTER`), stepped alternately tick by tick over the same 20 s impulse recording
+so that the machine's load hits both alike; ``monitor_step_ratio`` = after / before.
+
+``parallel_model_ms_per_update`` / ``parallel_model_step_ratio``: the price of "several models
+in parallel" for one corner. The alternative models a likelihood comparison would need (the
+progressive bushing, the blow-off damper) are injected elements, which only the numpy backend
+runs; the figure is the CPU time per encoder update of a numpy-backend corner pipeline on the
+FL corner with the injected progressive bushing, and its ratio to the default (numba) pipeline
+on the nominal model, over the same 8 s recording (CPU time, ``time.process_time``).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from vertex_suspension.estimation.monitor import MonitorSettings
+from vertex_suspension.estimation.pipeline import CornerPipeline, PipelineSettings, ACTUATOR, LOAD_CELL, recording_events
+from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator, VehicleSettings
+from vertex_suspension.model.dynamics import CornerModel
+from vertex_suspension.model.params import load_config
+from vertex_suspension.sim import injected
+
+from _common import CORNERS as NAMES, impulse_recordings, push_tick  # noqa: E402
+
+#: the statistics added this round: the load cell's innovation-mean CUSUM
+MONITOR_AFTER = MonitorSettings()
+MONITOR_BEFORE = MonitorSettings(cusum_streams=())
+
+_CACHE: dict = {}
+
+
+def _step(ve, recs, k, st):
+    a = time.perf_counter()
+    push_tick(ve, recs, k, st)
+    ve.frames(st)
+    return time.perf_counter() - a
+
+
+def _monitor() -> dict:
+    if "before" in _CACHE:
+        return _CACHE
+    from vertex_suspension.estimation.pipeline import PipelineSettings as PS
+    cfg = load_config()
+    recs = impulse_recordings(cfg, NAMES)
+    ves = {"before": VehicleEstimator(cfg, VehicleSettings(pipeline=PS(monitor=MONITOR_BEFORE))),
+           "after": VehicleEstimator(cfg, VehicleSettings(pipeline=PS(monitor=MONITOR_AFTER)))}
+    times: dict[str, list[float]] = {k: [] for k in ves}
+    t0 = 1_700_000_000 * 10**9
+    for k in range(len(recs["fr"].encoder_t)):
+        st = t0 + int(round(recs["fr"].encoder_t[k] * 1e9))
+        for name, ve in ves.items():
+            dt = _step(ve, recs, k, st)
+            if k > 100:
+                times[name].append(dt * 1e3)
+    _CACHE.update({k: np.array(v) for k, v in times.items()})
+    return _CACHE
+
+
+def _run_cpu(model, rec, backend: str) -> tuple[float, int]:
+    pipe = CornerPipeline(model, PipelineSettings(), backend=backend)
+    n = 0
+    a = time.process_time()
+    for t, kind, i in recording_events(rec):
+        if kind == ACTUATOR:
+            pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
+        elif kind == LOAD_CELL:
+            pipe.push_load_cell(t, rec.load_cell_force[i])
+        else:
+            pipe.push_encoder(t, rec.encoder_theta[i], rec.encoder_velocity[i], estimates=False)
+            n += 1
+    pipe.flush()
+    return time.process_time() - a, n
+
+
+def _parallel() -> dict:
+    if "parallel" in _CACHE:
+        return _CACHE["parallel"]
+    from vertex_suspension.sim.synthetic import SensorModel, impulse_scenario, record
+    cfg = load_config()
+    p = cfg.corner("fl")
+    nominal = CornerModel(p)
+    alt = CornerModel(p, extra=[injected.make("compliance", None, p)])
+    rec = record(nominal, impulse_scenario(nominal, theta_deg=15.0, magnitude=3000.0, t0=2.0, t_end=8.0),
+                 SensorModel(), seed=5)
+    _run_cpu(nominal, rec, "numba")                      # compile / load the kernels
+    base, n = _run_cpu(nominal, rec, "numba")
+    par, m = _run_cpu(alt, rec, "numpy")
+    _CACHE["parallel"] = {"ms": 1e3 * par / m, "ratio": (par / m) / (base / n), "base_ms": 1e3 * base / n}
+    return _CACHE["parallel"]
+
+
+BENCHMARKS = {
+    "monitor_step_ms_median_before": lambda: float(np.median(_monitor()["before"])),
+    "monitor_step_ms_median_after": lambda: float(np.median(_monitor()["after"])),
+    "monitor_step_ratio": lambda: float(np.median(_monitor()["after"]) / np.median(_monitor()["before"])),
+    "parallel_model_ms_per_update": lambda: float(_parallel()["ms"]),
+    "parallel_model_step_ratio": lambda: float(_parallel()["ratio"]),
+}
+
+if __name__ == "__main__":
+    for name, f in BENCHMARKS.items():
+        print(f"{name:32s} {f():.4g}")
