@@ -1,10 +1,12 @@
 """Cost of the model-gap monitor's statistics and of a second model in parallel (SYNTHETIC data).
 
-``monitor_step_ms_median_before`` / ``_after``: per 100 Hz tick, the four corners' samples
-through their pipelines plus the output frames (as ``bench_honesty_speed``), with the monitor's
-NIS and whiteness tests only (before) and with the innovation-mean CUSUM on as well
-(:data:`MONITOR_AFTER`), stepped alternately tick by tick over the same 20 s impulse recording
-so that the machine's load hits both alike; ``monitor_step_ratio`` = after / before.
+``monitor_step_ms_median_before`` / ``_after`` / ``_cusum``: per 100 Hz tick, the four corners'
+samples through their pipelines plus the output frames (as ``bench_honesty_speed``), with the
+monitor as it was (every load-cell sample in every test), as it is by default (the load cell's
+manoeuvre-window samples in the NIS test only) and with the optional innovation-mean CUSUM on
+the load cell as well, stepped alternately tick by tick over the same 20 s impulse recording so
+that the machine's load hits them alike; ``monitor_step_ratio`` = after / before,
+``monitor_cusum_step_ratio`` = cusum / before.
 
 ``parallel_model_ms_per_update`` / ``parallel_model_step_ratio``: the price of "several models
 in parallel" for one corner. The alternative models a likelihood comparison would need (the
@@ -20,7 +22,8 @@ import time
 import numpy as np
 
 from vertex_suspension.estimation.monitor import MonitorSettings
-from vertex_suspension.estimation.pipeline import CornerPipeline, PipelineSettings, ACTUATOR, LOAD_CELL, recording_events
+from vertex_suspension.estimation.pipeline import (ACTUATOR, LOAD_CELL, CornerPipeline, PipelineSettings,
+                                                    recording_events)
 from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator, VehicleSettings
 from vertex_suspension.model.dynamics import CornerModel
 from vertex_suspension.model.params import load_config
@@ -28,9 +31,9 @@ from vertex_suspension.sim import injected
 
 from _common import CORNERS as NAMES, impulse_recordings, push_tick  # noqa: E402
 
-#: the statistics added this round: the load cell's innovation-mean CUSUM
+MONITOR_BEFORE = MonitorSettings(nis_only_manoeuvre=(), cusum_streams=())
 MONITOR_AFTER = MonitorSettings()
-MONITOR_BEFORE = MonitorSettings(cusum_streams=())
+MONITOR_CUSUM = MonitorSettings(cusum_streams=("load_cell",))
 
 _CACHE: dict = {}
 
@@ -45,11 +48,11 @@ def _step(ve, recs, k, st):
 def _monitor() -> dict:
     if "before" in _CACHE:
         return _CACHE
-    from vertex_suspension.estimation.pipeline import PipelineSettings as PS
     cfg = load_config()
     recs = impulse_recordings(cfg, NAMES)
-    ves = {"before": VehicleEstimator(cfg, VehicleSettings(pipeline=PS(monitor=MONITOR_BEFORE))),
-           "after": VehicleEstimator(cfg, VehicleSettings(pipeline=PS(monitor=MONITOR_AFTER)))}
+    ves = {"before": VehicleEstimator(cfg, VehicleSettings(pipeline=PipelineSettings(monitor=MONITOR_BEFORE))),
+           "after": VehicleEstimator(cfg, VehicleSettings(pipeline=PipelineSettings(monitor=MONITOR_AFTER))),
+           "cusum": VehicleEstimator(cfg, VehicleSettings(pipeline=PipelineSettings(monitor=MONITOR_CUSUM)))}
     times: dict[str, list[float]] = {k: [] for k in ves}
     t0 = 1_700_000_000 * 10**9
     for k in range(len(recs["fr"].encoder_t)):
@@ -98,7 +101,9 @@ def _parallel() -> dict:
 BENCHMARKS = {
     "monitor_step_ms_median_before": lambda: float(np.median(_monitor()["before"])),
     "monitor_step_ms_median_after": lambda: float(np.median(_monitor()["after"])),
+    "monitor_step_ms_median_cusum": lambda: float(np.median(_monitor()["cusum"])),
     "monitor_step_ratio": lambda: float(np.median(_monitor()["after"]) / np.median(_monitor()["before"])),
+    "monitor_cusum_step_ratio": lambda: float(np.median(_monitor()["cusum"]) / np.median(_monitor()["before"])),
     "parallel_model_ms_per_update": lambda: float(_parallel()["ms"]),
     "parallel_model_step_ratio": lambda: float(_parallel()["ratio"]),
 }

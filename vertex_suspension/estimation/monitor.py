@@ -17,18 +17,31 @@ last ``window`` accepted (or gated) encoder updates:
 Each corner has one window per measurement stream (the encoder's angle and, where fitted,
 the load cell), :class:`CornerMonitor`; its level is the worse of the two. Encoder
 samples inside a detected obstacle impulse (the filter's own manoeuvre window, where its
-torque model is opened up by design) are not counted; the load cell's are, since an impulse
-does not change the load cell's measurement model.
+torque model is opened up by design) are not counted. The load cell's are counted in the NIS
+test only (``nis_only_manoeuvre``): an impulse does not change the load cell's measurement
+model, so its innovations' size stays a test, but while the filter's torque state catches up
+with the impulse a few innovations of one sign are expected, and the whiteness test alarmed on
+them on clean SYNTHETIC terrain data.
+
+Optional (``cusum_streams``, off by default): a two-sided CUSUM of the normalised innovation
+*mean*, g = max(0, g + e - k) and its mirror, z_mean = error_z * g / cusum_h; with k = 0.5 and
+h = 14 its mean time to a false alarm on white unit innovations at 100 Hz is about 10 h. It
+adds no detection in the robustness matrix: the unnormalised lag products of the whiteness
+test already respond to a mean (c_l ~ mean^2), and the region of bursts the CUSUM alone
+catches is narrow. ``cusum_min_rate`` counts in it only samples where the filter's swingarm
+rate exceeds a threshold (a test conditioned on excitation).
 
 What it can see (measured, docs/estimator_robustness.md): where a load cell is fitted, its
-innovations reveal member and geometry errors; the encoder's innovations alone reveal almost
-nothing, because the wheel-torque and offset states absorb a model error within a few samples.
-That is mostly a limit of the data, not of these two tests: on the corner without a load cell
-a filter that runs the truth's own model explains the encoder data of most injected effects
+innovations reveal member errors (the progressive bushing, the pin gap, a softer member); the
+encoder's innovations alone reveal almost nothing, because the wheel-torque and offset states
+absorb a model error within a few samples. That is mostly a limit of the data, not of these
+tests: a filter that runs the truth's own model explains the data of most injected effects
 barely better than the nominal filter, or worse (the log-likelihood ratio of
 :func:`~vertex_suspension.sim.robustness.oracle_log_lr` over 10 s, the most any test could
-see, against about 10 for one false alarm per hour); the progressive bushing is the exception
-a test that knows its signature (a parallel model) could see.
+see, against about 10 for one false alarm per hour). Where it is larger and these tests miss
+it (the sprung mass on the load-cell corner, the progressive bushing's and the blow-off
+damper's impulses without one), the signature is a pattern in time that only a test which
+knows it (a parallel model) could see.
 The level is OK below ``warn_z``, WARN above it, and ERROR above
 ``error_z`` for ``error_after`` consecutive evaluations; it returns from ERROR to OK only
 after ``clear_after`` evaluations below ``warn_z`` (hysteresis). Thresholds are set for at

@@ -57,12 +57,12 @@ class InnovationLog:
         return R.DURATION[self.case.scenario] / 3600.0
 
 
-def innovation_log(case: R.Case, pin_gap: float = 0.002, cache: str | None = None) -> InnovationLog:
+def innovation_log(case: R.Case, pin_gap: float = 0.002, cache: str | None = None, rec=None,
+                   model: CornerModel | None = None) -> InnovationLog:
     """Run the nominal estimator (the matrix's "after" filter: the pin gap, default 2 mm) on the
-    case's recording and keep the monitor's input."""
-    rec = R.recording(case, cache=cache)
-    cfg = load_config()
-    model = CornerModel(cfg.corner(case.corner))
+    case's recording (or ``rec``, filtered by ``model``) and keep the monitor's input."""
+    rec = R.recording(case, cache=cache) if rec is None else rec
+    model = CornerModel(load_config().corner(case.corner)) if model is None else model
     pipe = CornerPipeline(model, PipelineSettings(monitor=MonitorSettings(),
                                                   estimator=EstimatorSettings(pin_gap=pin_gap)))
     mon = _LoggingMonitor(MonitorSettings())
@@ -154,3 +154,19 @@ def rates(effect_logs: list[InnovationLog], clean_logs: list[InnovationLog], set
             "monitor_detected": hit, "monitor_effect_runs": len(effect_logs),
             "monitor_false_alarms_per_hour": alarms / hours if hours else math.nan,
             "monitor_clean_alarms": alarms, "monitor_clean_hours": hours, "per_effect": per, "synthetic": True}
+
+
+def matrix_detection(honesty: R.Honesty, cases: list[R.Case] | None = None, workers: int = 1,
+                     cache: str | None = None) -> list[dict]:
+    """The monitor's alarms on the effect runs through the matrix's own path
+    (:func:`..robustness.run_case`: the live pipeline with the monitor, not a replay): per case
+    the alarms, the first ERROR and whether it is a detection."""
+    cases = effect_cases() if cases is None else cases
+    res = R.run_matrix(cases, honesty, workers, cache)
+    out = []
+    for r in res:
+        dt = r.first_alarm - EXCITATION_S[r.case.scenario] if math.isfinite(r.first_alarm) else math.nan
+        out.append({"truth": r.case.truth, "scenario": r.case.scenario, "corner": r.case.corner,
+                    "alarms": r.alarms, "first_alarm_s": r.first_alarm, "seconds_to_error": dt,
+                    "detected": bool(math.isfinite(dt) and dt <= DETECT_WITHIN_S)})
+    return out
