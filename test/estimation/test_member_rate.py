@@ -76,11 +76,12 @@ def test_bad_input_is_rejected_and_counted(config):
 
 def test_learned_rate_restores_phi_on_a_softer_member(config):
     """The case that motivated it: FR, member 30 % softer, phi within 2 sigma 0-11 % for the
-    nominal filter; the learned rate's correction brings it into the band over the valid part."""
+    nominal filter's posterior, 23 % in its frames (the nowcast to the message's stamp is less
+    sure); the learned rate's correction in the frames brings it into the band over the valid part."""
     nominal = R.Honesty()
     learned = R.Honesty(member_rate=MemberRateSettings())
     before, after = R.run_case(R.Case("bushing_rate-30%", "sweep", "fr"), (nominal, learned))
-    assert before.metrics["phi"]["coverage"] < 0.2
+    assert before.metrics["phi"]["coverage"] < 0.3
     assert after.metrics["phi"]["valid"] == 1.0
     assert after.metrics["phi"]["coverage"] >= 0.85
     assert after.metrics["phi"]["rmse"] < 0.3 * before.metrics["phi"]["rmse"]
@@ -168,3 +169,109 @@ def test_the_pin_gap_is_the_same_on_both_backends(config):
         for q in ("phi", "see_force", "actuator_offset"):
             assert x.values[q] == pytest.approx(y.values[q], rel=1e-9, abs=1e-9)
             assert x.sigmas[q] == pytest.approx(y.sigmas[q], rel=1e-9, abs=1e-9)
+
+
+# -- the learned rate in the rover's estimator (the node's and the replay's frames) ---------------
+def test_a_load_cell_sample_waits_until_its_drive_length_is_known(config):
+    """Causal: a sample at t_i goes into the regression only once a drive report at or after
+    t_i + lag has come and the frame's time is past it, with the newest encoder sample at or
+    before t_i that the glitch filter passed."""
+    from vertex_suspension.estimation.corner import ActuatorInput
+    from vertex_suspension.estimation.member_rate import LiveMemberRate
+    lr = LiveMemberRate(CornerModel(config.corner("fr")))
+    act = ActuatorInput(0.05)
+    pushed = []
+    lr.rate.push = lambda t, f, th, d, v: pushed.append((t, f, th, d, v)) or True
+    released = [(0.98, 0.30, True), (0.99, 9.9, False), (1.00, 0.31, False)]   # the glitch's are not read
+    act.push(1.00, 0.500, 0.0)
+    lr.load_cell(1.0, 2000.0)
+    lr.update(1.04, act, released)
+    assert pushed == [] and len(lr.pending) == 1          # t_i + lag = 1.05 is later than the frame
+    lr.update(1.06, act, released)
+    assert pushed == []                                   # ... and than the newest drive report
+    act.push(1.06, 0.506, 0.1)
+    lr.update(1.06, act, released)
+    assert len(pushed) == 1 and not lr.pending
+    t, f, th, d, v = pushed[0]
+    assert (t, f, th) == (1.0, 2000.0, 0.30)
+    assert d == pytest.approx(0.5 + 0.006 * (0.05 / 0.06))   # the report interpolated at t_i + lag
+    for k in range(600):                                  # bounded: the oldest waiting samples dropped
+        lr.load_cell(2.0 + 0.001 * k, 1.0)
+    assert len(lr.pending) == lr.pending_max and lr.dropped == 600 - lr.pending_max
+
+
+@pytest.fixture(scope="module")
+def softer_impulse():
+    return R.recording(R.Case("bushing_rate-30%", "impulse", "fr"))
+
+
+def test_the_frames_carry_the_rate_learned_from_the_recording(config, softer_impulse):
+    """The rover estimator's learned rate (fed as the node is) ends where the whole-recording
+    regression of the harness ends, on FR with the member 30 % softer: the same inputs, causally."""
+    case = R.Case("bushing_rate-30%", "impulse", "fr")
+    ref = _learn(case, config)
+    settings = R.vehicle_settings(R.Honesty(member_rate=MemberRateSettings()), True)
+    frames, ve = R.run_frames(config, "fr", softer_impulse, settings)
+    live = ve._member_rate["fr"].rate
+    u_l, s_l = live.estimate()
+    u_r, s_r = ref.estimate()
+    # the last 50 ms of load-cell samples wait for their drive length (causal) and the harness's
+    # first excited sample may differ by the window's start: a few points
+    assert abs(live.points - ref.points) <= 8, (live.points, ref.points)
+    assert u_l == pytest.approx(u_r, abs=0.2 * s_r) and s_l == pytest.approx(s_r, rel=0.1)
+    assert abs(u_l - (1.0 / 0.7 - 1.0)) <= 2.0 * s_l
+    # the outputs are corrected by it: phi within 2 sigma over the frames after the impulse
+    late = [f for f in frames if f.t > 4.0 and f.valid["phi"]]
+    truth = R.physical_truth(case, softer_impulse, config)
+    err = np.array([f.values["phi"] - np.interp(f.t, truth["t"], truth["phi"]) for f in late])
+    sg = np.array([f.sigmas["phi"] for f in late])
+    assert late and np.mean(np.abs(err) <= 2.0 * sg) >= 0.85
+
+
+def test_a_misfit_member_makes_the_corner_invalid_in_the_frames_and_diagnostics(config, softer_impulse):
+    """While the regression rejects the linear member, phi, the offset, the forces and the margins
+    of that corner are not valid (the angle is), and /diagnostics says why."""
+    from vertex_suspension.estimation.pipeline import ACTUATOR, LOAD_CELL, recording_events
+    from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator
+    rec = softer_impulse
+    ve = VehicleEstimator(config, R.vehicle_settings(R.Honesty(member_rate=MemberRateSettings()), True),
+                          corners=["fr", "fl"])
+    assert set(ve._member_rate) == {"fr"}                  # only where a load cell measures the force
+    fr = []
+    for t, kind, i in recording_events(rec, 5.0):
+        st = 10**18 + int(round(t * 1e9))
+        if kind == ACTUATOR:
+            ve.actuator(st, ["fr", "fl"], [rec.actuator_d[i]] * 2, [rec.actuator_velocity[i]] * 2)
+        elif kind == LOAD_CELL:
+            ve.load_cell("fr", st, rec.load_cell_force[i])
+        else:
+            fr = ve.swingarm(st, ["fr", "fl"], [rec.encoder_theta[i]] * 2)
+    flags = {n_: v for f in fr[:3] for n_, v in zip(f.names, f.valid)}
+    assert flags["fr/phi"] and flags["fr/actuator_offset"]
+    assert ve._member_rate["fr"].rate.points > 20            # the impulse excited the regression
+    ve._member_rate["fr"].rate.state = lambda: (0.0, 0.3, True)
+    fr = ve.frames(st)
+    flags = {n_: v for f in fr[:3] for n_, v in zip(f.names, f.valid)}
+    assert flags["fr/theta"]
+    for q in ("phi", "actuator_offset", "see_force", "actuator_force", "wheel_load", "actuator_margin"):
+        assert not flags[f"fr/{q}"], q
+        assert flags[f"fl/{q}"], q                            # the other corner is untouched
+    h = ve.health(st)["fr"]
+    assert h["level"] == "ERROR" and "not the linear spring" in h["message"]
+    assert h["member rate misfit"] == "true"
+
+
+def test_node_parameters_set_the_pin_gap_and_the_member_rate():
+    from vertex_suspension.ros import node_params
+    v = {**node_params.defaults(), "pin_gap": 0.003, "member_rate": True, "member_rate_prior_sigma": 0.2,
+         "member_rate_misfit_force": 200.0}
+    assert node_params.check(v) == ""
+    _, settings, _ = node_params.build(v)
+    assert settings.pipeline.estimator.pin_gap == 0.003
+    assert settings.member_rate == MemberRateSettings(prior_sigma=0.2, misfit_force=200.0)
+    _, off, _ = node_params.build({**v, "member_rate": False, "pin_gap": 0.0})
+    assert off.member_rate is None and off.pipeline.estimator.pin_gap == 0.0
+    assert "pin_gap" in node_params.check({"pin_gap": -0.001})
+    assert "pin_gap" in node_params.check({"pin_gap": 0.5})
+    assert "member_rate_prior_sigma" in node_params.check({"member_rate_prior_sigma": 0.0})
+    assert "member_rate" in node_params.check({"member_rate": 1})

@@ -30,7 +30,8 @@ def fr_clean():
 def test_the_nominal_filter_is_overconfident_on_a_softer_member(fr_bushing):
     """The case that motivated the consider term: phi and the drive's offset valid and wrong."""
     before, _ = fr_bushing
-    assert before.metrics["phi"]["valid"] == 1.0
+    # (in the frames a few impulse nowcasts leave the physical range and are flagged implausible)
+    assert before.metrics["phi"]["valid"] >= 0.99
     assert before.metrics["phi"]["coverage"] < 0.5
     assert before.metrics["actuator_offset"]["coverage"] < 0.5
 
@@ -59,14 +60,15 @@ def test_clean_truth_raises_no_alarm_and_keeps_every_output_valid(fr_clean):
     before, after = fr_clean
     assert after.alarms == 0 and math.isnan(after.first_alarm)
     for q in R.HEADLINE:
-        assert after.metrics[q]["valid"] == 1.0
+        # the frames flag a few impulse nowcasts beyond the physical range, as "before" does
+        assert after.metrics[q]["valid"] == before.metrics[q]["valid"] >= 0.99
         assert after.metrics[q]["coverage"] >= before.metrics[q]["coverage"] - 1e-9
         assert after.metrics[q]["rmse"] == pytest.approx(before.metrics[q]["rmse"])   # sigmas only
 
 
 def test_summary_and_markdown_report_every_case(fr_bushing, fr_clean):
     res = [fr_bushing[0], fr_clean[0]]
-    s = R.summary(res)
+    s = R.summary(res, R.QUANTITIES)        # the offset of the softer member is the worst
     assert s["cases"] == 2
     assert s["coverage_min"] < 0.5 <= s["coverage_max"]
     md = R.markdown(res)

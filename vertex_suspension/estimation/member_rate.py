@@ -49,6 +49,8 @@ class MemberRateSettings:
     misfit_t: float = 4.0             #: |t| of a quadratic term above which it does not either
     rate_spread: float = 0.002        #: m/s, sd of the drive's rate before it is a regressor
     min_points: int = 20              #: excited samples before the data count
+    #: samples kept in the excitation window at most (bounded work per sample whatever the rate)
+    window_max: int = 256
     #: one-sigma floor of u from the data: the regression's own bias (the drive's lag
     #: compensation, the member's damping during an impulse) was measured at 0.013-0.02 on
     #: single impulses with the rate known (SYNTHETIC)
@@ -84,9 +86,10 @@ class MemberRate:
         self._zz = np.zeros((4, 4))
         self._zx = np.zeros(4)
         self._xx = 0.0
-        self._recent: deque[tuple[float, float]] = deque()
+        self._recent: deque[tuple[float, float]] = deque(maxlen=settings.window_max)
         self.points = 0
         self.rejected = 0
+        self._state: tuple[int, tuple[float, float, bool]] | None = None   # (points, state()) cached
 
     def push(self, t: float, force: float, theta: float, d_in: float, d_rate: float = 0.0) -> bool:
         """One load-cell sample with the angle, the drive's (lag-compensated) length and its
@@ -189,6 +192,17 @@ class MemberRate:
         t = self.curvature_t()
         return bool(abs(r / a) > self.settings.misfit_force or (math.isfinite(t) and abs(t) > self.settings.misfit_t))
 
+    def state(self) -> tuple[float, float, bool]:
+        """(u, sigma_u, misfit): :meth:`estimate` and :attr:`misfit`, computed once per new point
+        (between points the regression does not change: bounded work per frame)."""
+        c = self._state
+        if c is not None and c[0] == self.points:
+            return c[1]
+        u_, su = self.estimate()
+        out = (u_, su, self.misfit)
+        self._state = (self.points, out)
+        return out
+
     def estimate(self) -> tuple[float, float]:
         """(u, sigma_u), u = k0/k - 1: the prior (0, ``prior_sigma``) combined with the data."""
         p = self.settings.prior_sigma
@@ -198,3 +212,87 @@ class MemberRate:
         u_d, s_d = a * self.k0 - 1.0, math.hypot(sa * self.k0, self.settings.floor)
         wp, wd = 1.0 / p**2, 1.0 / s_d**2
         return float(wd * u_d / (wp + wd)), float(math.sqrt(1.0 / (wp + wd)))
+
+
+#: the outputs the learned member rate corrects (the load cell measures the member force itself)
+RATE_CORRECTED = ("phi", "go_force", "actuator_force", "wheel_load", "actuator_offset")
+
+
+def rate_sensitivity(model: CornerModel) -> tuple[np.ndarray, np.ndarray]:
+    """(theta grid, (grid, :data:`RATE_CORRECTED`) array): each output's change per unit of
+    u = k0/k - 1, from the consider table's quasi-static sensitivity to the member rate
+    (:mod:`.consider`, one step of ``bushing_rate_rel``). The drive's offset is learned against
+    the quasi-static length (b = d_in - d), so its column is the table's negated."""
+    from .consider import CONSIDER_OUTPUTS, ConsiderSettings, ConsiderTable
+    cs = ConsiderSettings(parameters=("sea.bushing_rate",))
+    table = ConsiderTable.build(model, cs)
+    c = table.contributions["sea.bushing_rate"]
+    u_ref = 1.0 / (1.0 + cs.bushing_rate_rel) - 1.0
+    cols = np.column_stack([(-1.0 if q == "actuator_offset" else 1.0) * c[:, CONSIDER_OUTPUTS.index(q)] / u_ref
+                            for q in RATE_CORRECTED])
+    return np.asarray(table.theta, float), cols
+
+
+class LiveMemberRate:
+    """The learned member rate of one load-cell corner in the live estimator and the replay.
+
+    Fed with the load-cell samples the corner's pipeline queued (:meth:`load_cell`); at each
+    frame (:meth:`update`, time t) the samples whose drive length is known by t (a drive report
+    at or after t_i + lag has arrived, and t_i + lag <= t) go into the regression, each with the
+    newest encoder sample at or before t_i that the glitch filter passed (the pipeline's
+    ``released`` record) and the lag-compensated drive length and rate at t_i
+    (:meth:`~.corner.ActuatorInput.at`): causal, and the same inputs on every back-end (raw
+    samples and the pipeline's rulings, never the filter's state). Bounded: at most
+    ``pending_max`` samples wait (the oldest dropped, counted), each costs one kinematic
+    snapshot and a 4x4 accumulation, the regression is re-solved once per new point.
+
+    :meth:`correction` gives the corner's outputs' change and added one-sigma at an angle."""
+
+    def __init__(self, model: CornerModel, settings: MemberRateSettings = MemberRateSettings(),
+                 pending_max: int = 512):
+        self.rate = MemberRate(model, settings)
+        self.theta, self.sens = rate_sensitivity(model)
+        self._cols = [self.sens[:, i].copy() for i in range(len(RATE_CORRECTED))]
+        self.pending: deque[tuple[float, float]] = deque()
+        self.pending_max = pending_max
+        self.dropped = 0
+        self.no_encoder = 0
+
+    def load_cell(self, t: float, force: float) -> None:
+        if len(self.pending) >= self.pending_max:
+            self.pending.popleft()
+            self.dropped += 1
+        self.pending.append((float(t), float(force)))
+
+    def update(self, t: float, actuator, released) -> None:
+        """Push the pending samples whose inputs are known by ``t`` (see the class docstring).
+        ``actuator``: the corner filter's :class:`~.corner.ActuatorInput`; ``released``: the
+        pipeline's (t, theta, passed) records of the encoder samples it ruled on, oldest first."""
+        p = self.pending
+        if not p or not actuator.ready:
+            return
+        lag = actuator.lag
+        newest = actuator.latest_time
+        while p:
+            ti, f = p[0]
+            if ti + lag > t or ti + lag > newest:
+                return
+            p.popleft()
+            th = None
+            for tr, x, ok in reversed(released):
+                if tr <= ti and ok:
+                    th = x
+                    break
+            if th is None:
+                self.no_encoder += 1
+                continue
+            d, v = actuator.at(ti)
+            self.rate.push(ti, f, th, d, v)
+
+    def correction(self, theta: float) -> tuple[list[float], list[float], bool]:
+        """At swingarm angle ``theta``: per :data:`RATE_CORRECTED` output the change of its value
+        (sensitivity x u) and the one-sigma to add in quadrature (sensitivity x sigma_u), and
+        whether the linear member is rejected (misfit)."""
+        u_, su, misfit = self.rate.state()
+        g = [float(np.interp(theta, self.theta, c)) for c in self._cols]
+        return [x * u_ for x in g], [abs(x) * su for x in g], misfit

@@ -244,6 +244,9 @@ class CornerPipeline:
         self._run_used: tuple = ()             # the samples it is fitted to (fitted when first needed)
         self._driven_memo: tuple = (None, False)
         self._last = {"encoder": -np.inf, "actuator": -np.inf, "load_cell": -np.inf}
+        #: the newest encoder samples ruled on, (t, theta, passed the glitch filter), oldest first
+        #: (the learned member rate reads the angle from them: :class:`.member_rate.LiveMemberRate`)
+        self.released: deque[tuple[float, float, bool]] = deque(maxlen=64)
         self._lc_last: float | None = None       # the previous load-cell value (held-value test)
         #: time of the newest sample each stream had accepted (past the checks and the glitch
         #: filter): staleness follows these, never a sample that was rejected
@@ -852,8 +855,10 @@ class CornerPipeline:
                 self.counts["encoder:glitch overruled: the refused samples agree with each other"] += 1
                 self.glitch.rebase(self._refused + [(r.t, r.x)])
             else:
+                self.released.append((r.t, r.x, False))
                 self._encoder_outcome(r.t, "rejected:glitch", r.x)
                 return
+        self.released.append((r.t, r.x, True))
         if held:
             self._encoder_outcome(r.t, held)
             return

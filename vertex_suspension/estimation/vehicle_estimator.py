@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from itertools import repeat
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -32,6 +32,7 @@ from . import frames as F
 from .consider import CONSIDER_OUTPUTS, ConsiderSettings, ConsiderTable
 from .corner import offset_quantisation_sigma
 from .margins import MARGINS, MarginSettings, margin_limits
+from .member_rate import RATE_CORRECTED, LiveMemberRate, MemberRateSettings
 from .pipeline import CornerPipeline, PipelineSettings
 from .vehicle import VehicleGeometry
 
@@ -65,6 +66,12 @@ class VehicleSettings:
     #: consider term for uncertain parameters (:mod:`.consider`): added to the one-sigma of
     #: phi, the forces, the wheel load, the offset and the force margins; None: off
     consider: ConsiderSettings | None = None
+    #: the load-cell member's rate learned online on the corners with a load cell
+    #: (:class:`.member_rate.LiveMemberRate`): phi, the GO and actuator forces, the wheel load and
+    #: the offset corrected by it, their one-sigma widened by its uncertainty, and the corner's
+    #: outputs invalid while the linear member does not fit the data; there it replaces the
+    #: consider term's member rate. None: off
+    member_rate: MemberRateSettings | None = None
 
 
 class VehicleEstimator:
@@ -119,8 +126,18 @@ class VehicleEstimator:
         # be valid (:class:`.admission.Plausibility`)
         layout = [(j, q) for qs in F.TOPIC_QUANTITIES.values() for j in range(nc) for q in qs]
         self._lo, self._hi, self._corner_of = A.bounds_table(self._plaus, cs, layout)
-        self._consider = ({c: ConsiderTable.build(self.pipelines[c].model, self.settings.consider) for c in cs}
-                          if self.settings.consider is not None else None)
+        mrs = self.settings.member_rate
+        #: the learned member rate, per corner with a load cell (None: off)
+        self._member_rate = ({c: LiveMemberRate(self.pipelines[c].model, mrs) for c in cs
+                              if self.pipelines[c].model.params.load_cell} if mrs is not None else {})
+        self._consider = None
+        if self.settings.consider is not None:
+            self._consider = {}
+            for c in cs:
+                csc = self.settings.consider
+                if c in self._member_rate:          # the learned rate carries the member's uncertainty
+                    csc = replace(csc, parameters=tuple(q for q in csc.parameters if q != "sea.bushing_rate"))
+                self._consider[c] = ConsiderTable.build(self.pipelines[c].model, csc) if csc.parameters else None
         #: the offset's floor from the rest angle's quantisation (:func:`.corner.offset_quantisation_sigma`)
         self._offset_floor = [offset_quantisation_sigma(self.pipelines[c].model) for c in cs]
         self._offset_at = self._dest[:, F.ROW.index("actuator_offset")].tolist()
@@ -252,7 +269,13 @@ class VehicleEstimator:
         if why:
             self._decide("load_cell", why)
             return
-        self.pipelines[corner].push_load_cell(self._t(stamp_ns), float(force))
+        pipe = self.pipelines[corner]
+        seq = pipe._seq
+        t = self._t(stamp_ns)
+        pipe.push_load_cell(t, float(force))
+        mr = self._member_rate.get(corner)
+        if mr is not None and pipe._seq != seq:           # queued for the filter: the regression's too
+            mr.load_cell(t, float(force))
         self.counts["load_cell:received"] += 1
         self._decide("load_cell")
 
@@ -329,16 +352,14 @@ class VehicleEstimator:
             V, SG, VALID, has, floor = self._rows_compiled(t, stamp_ns, ms.strap_tension_rating, mset)
         else:
             V, SG, VALID, has, floor = self._rows_by_corner(t, stamp_ns, ms.strap_tension_rating, mset)
-        vals = V.tolist()                                 # (nothing below changes a value)
         for j, fl in enumerate(floor):
-            th = vals[self._theta_at[j]]
-            if th == th:                                  # finite theta: the offset's floor at it
+            if fl == fl:                                  # finite theta: the offset's floor at it
                 k = self._offset_at[j]
                 SG[k] = math.hypot(SG[k], fl)
         monitored = self.settings.pipeline.monitor is not None
-        if self._consider is not None or monitored:
-            self._honesty(V, SG, VALID)
-        sigs, valid = SG.tolist(), VALID.tolist()
+        if self._consider is not None or monitored or self._member_rate:
+            self._honesty(t, V, SG, VALID)
+        vals, sigs, valid = V.tolist(), SG.tolist(), VALID.tolist()
         thetas = {c: vals[self._theta_at[j]] for c, j in has}
         out = []
         for topic, names, (a, b) in zip(TOPICS, self._name_lists, self._spans):
@@ -459,18 +480,43 @@ class VehicleEstimator:
     _MARGIN_OF = {"actuator_margin": "actuator_force", "tension_margin": "see_force"}
     #: the row entries flagged invalid while a corner's model is inconsistent
     _DEGRADED = ("phi", "actuator_offset", *FORCE_QUANTITIES, *MARGINS)
+    _row_at = {q: k for k, q in enumerate(F.ROW)}
 
-    def _honesty(self, V: np.ndarray, SG: np.ndarray, VALID: np.ndarray) -> None:
-        """The consider term added to the one-sigma values (force margins re-checked against
-        their uncertainty limit), and a corner whose monitor reports the model inconsistent
-        degraded: phi, the offset, the forces and the margins flagged invalid."""
+    def _honesty(self, t: float, V: np.ndarray, SG: np.ndarray, VALID: np.ndarray) -> None:
+        """The learned member rate's correction (:class:`.member_rate.LiveMemberRate`: values
+        and one-sigma values; the actuator margin with the force; the corner degraded while the
+        linear member does not fit), the consider term added to the one-sigma values (force
+        margins re-checked against their uncertainty limit), and a corner whose monitor reports
+        the model inconsistent degraded: phi, the offset, the forces and the margins flagged
+        invalid."""
         ms = self.settings.margins
-        at = {q: k for k, q in enumerate(F.ROW)}
+        at = self._row_at
         for j, c in enumerate(self.corner_names):
             d = self._dest[j]
             th = d[at["theta"]]
-            if self._consider is not None and np.isfinite(V[th]):
-                cs = self._consider[c].at(float(V[th]))
+            mr = self._member_rate.get(c)
+            if mr is not None:
+                pipe = self.pipelines[c]
+                mr.update(t, pipe.estimator.actuator, pipe.released)
+                if np.isfinite(V[th]):
+                    dv, ds, misfit = mr.correction(float(V[th]))
+                    ka = d[at["actuator_force"]]
+                    f_old = float(V[ka])
+                    for q, a, b in zip(RATE_CORRECTED, dv, ds):
+                        k = d[at[q]]
+                        V[k] += a
+                        SG[k] = math.hypot(SG[k], b)
+                    k = d[at["actuator_margin"]]            # rating - |F|: moves with the force
+                    V[k] += abs(f_old) - abs(float(V[ka]))
+                    SG[k] = math.hypot(SG[k], ds[RATE_CORRECTED.index("actuator_force")])
+                    if SG[k] > ms.max_force_sigma:
+                        VALID[k] = False
+                    if misfit:
+                        for q in self._DEGRADED:
+                            VALID[d[at[q]]] = False
+            table = self._consider[c] if self._consider is not None else None
+            if table is not None and np.isfinite(V[th]):
+                cs = table.at(float(V[th]))
                 for q in CONSIDER_OUTPUTS:
                     k = d[at[q]]
                     SG[k] = math.hypot(SG[k], cs[q])
@@ -550,6 +596,17 @@ class VehicleEstimator:
                     counts[f"{ch} stuck for [s]"] = f"{det.stuck_for:.2f}"
                     level = "ERROR" if level == "ERROR" else "WARN"
                     msg = f"{msg}; {ch} stuck (same value for {det.stuck_for:.2f} s)"
+            mr = self._member_rate.get(c)
+            if mr is not None:
+                u_, su, misfit = mr.rate.state()
+                counts.update({"member rate k0/k - 1": f"{u_:.4f}", "member rate sigma": f"{su:.4f}",
+                               "member rate points": str(mr.rate.points),
+                               "member rate misfit": str(misfit).lower()})
+                if mr.dropped or mr.no_encoder or mr.rate.rejected:
+                    counts["member rate samples dropped"] = str(mr.dropped + mr.no_encoder + mr.rate.rejected)
+                if misfit and not stale:
+                    level = "ERROR"
+                    msg = f"{msg}; the member is not the linear spring the filter runs: phi, forces and margins invalid"
             mon = pipe.monitor
             if mon is not None:
                 counts.update({f"model {k}": f"{v:.2f}" for k, v in mon.statistic().items()})

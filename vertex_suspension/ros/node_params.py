@@ -98,6 +98,15 @@ PARAMETERS: tuple[Param, ...] = (
           "inconsistent"),
     Param("consider_parameters", False, "-", "add the uncertain-parameter (consider) term to the "
           "one-sigma of phi, the forces, the wheel load and the offset"),
+    Param("pin_gap", 0.0, "m", "lost motion of the actuator's lever pin the filter allows for: at each reversal "
+          "of the member force the drive's offset variance grows by gap^2/3 (0: off)", 0.0, 0.02),
+    Param("member_rate", False, "-", "on the corners with a load cell, learn the member's rate online (a "
+          "regression of the kinematic deflection on the measured force) and correct phi, the GO and actuator "
+          "forces, the wheel load and the offset by it; outputs invalid while the member is not a linear spring"),
+    Param("member_rate_prior_sigma", 0.3, "-", "one-sigma of the member rate's error before any data, as "
+          "k0/k - 1 (0.3: the rate known to +-30 %)", 0.01, 3.0),
+    Param("member_rate_misfit_force", 150.0, "N", "residual RMS of the member-rate regression, as a force, above "
+          "which the member is not a linear spring (its corner's outputs invalid)", 1.0, 1.0e5),
     Param("qos_depth", 10, "-", "history depth of the subscriptions (sensor-data QoS: best effort, volatile) "
           "and of the reliable output publishers", 1, 1000, runtime=False),
 )
@@ -187,9 +196,10 @@ def build(values: Mapping[str, Any]):
     cfg: VertexConfig = load_config(v["config_path"] or None)
     est = replace(EstimatorSettings(), encoder_extra_sigma=float(v["encoder_extra_sigma"]),
                   load_cell_sigma=float(v["load_cell_sigma"]), actuator_lag=float(v["actuator_lag"]),
-                  tau_sigma=float(v["tau_sigma"]), tau_corr=float(v["tau_corr"]))
+                  tau_sigma=float(v["tau_sigma"]), tau_corr=float(v["tau_corr"]), pin_gap=float(v["pin_gap"]))
     from ..estimation.consider import ConsiderSettings
     from ..estimation.monitor import MonitorSettings
+    from ..estimation.member_rate import MemberRateSettings
     pipe = replace(PipelineSettings(), estimator=est, glitch_k=float(v["glitch_k"]),
                    held_motion=float(v["held_motion"]), glitch_veto=float(v["glitch_veto"]),
                    held_drive=float(v["held_drive"]), load_cell_repeat_held=bool(v["load_cell_repeat_held"]),
@@ -205,7 +215,10 @@ def build(values: Mapping[str, Any]):
     settings = replace(VehicleSettings(), admission=adm, pipeline=pipe, margins=margins, stale_timeout=float(v["stale_timeout"]),
                        time_jump=float(v["time_jump"]), imu_sigma=float(v["imu_sigma"]),
                        imu_timeout=float(v["imu_timeout"]), load_share_update=float(v["load_share_update"]),
-                       consider=ConsiderSettings() if v["consider_parameters"] else None)
+                       consider=ConsiderSettings() if v["consider_parameters"] else None,
+                       member_rate=(MemberRateSettings(prior_sigma=float(v["member_rate_prior_sigma"]),
+                                                       misfit_force=float(v["member_rate_misfit_force"]))
+                                    if v["member_rate"] else None))
     return cfg, settings, list(v["corners"])
 
 

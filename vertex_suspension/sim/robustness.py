@@ -177,20 +177,22 @@ def scenario(model: CornerModel, name: str, seed: int = 0):
                     description=sc.description + ", with a terrain torque the filter does not run")
 
 
-def evaluate(est, truth: dict[str, np.ndarray], valid: np.ndarray, consider: ConsiderTable | None = None
+def evaluate(est, truth: dict[str, np.ndarray], valid, consider: ConsiderTable | None = None
              ) -> dict[str, dict[str, float]]:
     """Per quantity: RMSE, coverage (|error| <= 2 sigma), median sigma/|error| over the valid
-    samples, and the share valid."""
+    samples, and the share valid. ``valid``: one flag per sample, or per quantity a flag per
+    sample (a dict, as the frames flag each entry)."""
     te = np.array([e.t for e in est])
     out = {}
     for q in QUANTITIES:
+        ok_q = valid[q] if isinstance(valid, dict) else valid
         v = np.array([e.values[q] for e in est])
         if consider is not None:
             s = np.array([combine(e.sigmas, consider.at(e.values["theta"]))[q] for e in est])
         else:
             s = np.array([e.sigmas[q] for e in est])
         err = v - np.interp(te, truth["t"], truth[q])
-        ok = valid & np.isfinite(err) & np.isfinite(s)
+        ok = ok_q & np.isfinite(err) & np.isfinite(s)
         if not ok.any():
             out[q] = {"rmse": math.nan, "coverage": math.nan, "sigma_ratio": math.nan, "valid": 0.0}
             continue
@@ -330,10 +332,106 @@ def learned_rate(model: CornerModel, rec, est: list, settings: MemberRateSetting
     return out, misfit
 
 
+def vehicle_settings(h: Honesty, corner_has_load_cell: bool, base=None):
+    """The :class:`~..estimation.vehicle_estimator.VehicleSettings` of the estimator under test:
+    ``base`` (default: what ships, the node's default parameters) with the honesty options of
+    ``h`` set, every one of them explicitly (so a default does not leak into "before")."""
+    from dataclasses import replace as _replace
+
+    from ..ros import node_params
+    if base is None:
+        _, base, _ = node_params.build(node_params.defaults())
+    cs = h.consider_settings
+    if h.consider_unmeasured and not corner_has_load_cell:
+        cs = _replace(cs, parameters=tuple(dict.fromkeys(cs.parameters + h.consider_unmeasured)))
+    pipe = _replace(base.pipeline, monitor=h.monitor_settings if h.monitor else None,
+                    estimator=_replace(base.pipeline.estimator, pin_gap=h.pin_gap))
+    return _replace(base, pipeline=pipe, consider=cs if h.consider else None, member_rate=h.member_rate)
+
+
+#: the frame entries the matrix scores: quantity -> topic
+_TOPIC_OF = {"phi": "estimates", "actuator_offset": "estimates", "theta": "estimates",
+             "see_force": "forces", "actuator_force": "forces", "wheel_load": "forces", "go_force": "forces"}
+_T0_NS = 1_700_000_000 * 10**9
+
+
+@dataclass
+class FrameSample:
+    """One frame of one corner, as the matrix reads it: time, values, one-sigma values and the
+    validity of each quantity."""
+
+    t: float
+    values: dict[str, float]
+    sigmas: dict[str, float]
+    valid: dict[str, bool]
+
+
+def run_frames(cfg: VertexConfig, corner: str, rec, settings, backend: str | None = None):
+    """The recording of one corner through the rover's estimator (:class:`~..estimation.
+    vehicle_estimator.VehicleEstimator`, the live node's and the replay's code path) as the node
+    receives it (the drive's report, the load cell, then the encoder at each time); one
+    :class:`FrameSample` per swingarm message from the first whose angle is valid (before it the
+    filter has no estimate yet), read from the frames it published. Returns the samples and the
+    estimator."""
+    from ..estimation.vehicle_estimator import VehicleEstimator
+    ve = VehicleEstimator(cfg, settings, corners=[corner], backend=backend)
+    names = [corner]
+    idx = None
+    out = []
+    lc = rec.load_cell_force
+    for t, kind, i in recording_events(rec):
+        st = _T0_NS + int(round(float(t) * 1e9))
+        if kind == ACTUATOR:
+            ve.actuator(st, names, [float(rec.actuator_d[i])], [float(rec.actuator_velocity[i])])
+        elif kind == LOAD_CELL:
+            ve.load_cell(corner, st, float(lc[i]))
+        else:
+            fr = ve.swingarm(st, names, [float(rec.encoder_theta[i])], [float(rec.encoder_velocity[i])])
+            if not fr:
+                continue
+            if idx is None:
+                pos = {f.topic: k for k, f in enumerate(fr)}
+                idx = {q: (pos[tp], fr[pos[tp]].names.index(f"{corner}/{q}")) for q, tp in _TOPIC_OF.items()}
+            if not out and not fr[idx["theta"][0]].valid[idx["theta"][1]]:
+                continue                # no estimate yet (the filter starts): not an output to score
+            out.append(FrameSample((st - _T0_NS) * 1e-9,
+                                   {q: fr[a].values[b] for q, (a, b) in idx.items()},
+                                   {q: fr[a].sigmas[b] for q, (a, b) in idx.items()},
+                                   {q: fr[a].valid[b] for q, (a, b) in idx.items()}))
+    return out, ve
+
+
 def run_case(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg: VertexConfig | None = None,
              cache: str | None = None) -> CaseResult | list[CaseResult]:
     """One case; with a tuple of :class:`Honesty` variants, one result per variant from the
-    same recording (the simulation is the expensive part; ``cache``: :func:`recording`)."""
+    same recording (the simulation is the expensive part; ``cache``: :func:`recording`).
+
+    Each variant runs the rover's estimator on the recording and is scored on the frames it
+    publishes (:func:`run_frames`): what the node and the replay would output, with every
+    mechanism applied where it ships (the consider term, the learned member rate, the offset's
+    quantisation floor, the monitor's degradation, the nowcast to the message's stamp)."""
+    variants = honesty if isinstance(honesty, tuple) else (honesty,)
+    rec = recording(case, cfg, cache)
+    cfg = cfg or load_config()
+    nominal = CornerModel(cfg.corner(case.corner))
+    truth = physical_truth(case, rec, cfg)
+    out = []
+    for h in variants:
+        frames, ve = run_frames(cfg, case.corner, rec, vehicle_settings(h, bool(nominal.params.load_cell)))
+        valid = {q: np.array([f.valid[q] for f in frames], bool) for q in QUANTITIES}
+        mon = ve.pipelines[case.corner].monitor
+        out.append(CaseResult(case, evaluate(frames, truth, valid),
+                              mon.alarms if mon is not None else 0,
+                              mon.first_alarm if mon is not None else math.nan))
+    return out if isinstance(honesty, tuple) else out[0]
+
+
+def run_case_harness(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg: VertexConfig | None = None,
+                     cache: str | None = None) -> CaseResult | list[CaseResult]:
+    """The matrix's earlier scoring, kept to compare against :func:`run_case`: the corner
+    pipeline's posterior estimates (at each released encoder sample, not nowcast to the stamp),
+    the consider term and the learned member rate (:func:`learned_rate`) applied here by the
+    harness, and neither the offset's quantisation floor nor per-entry validity."""
     variants = honesty if isinstance(honesty, tuple) else (honesty,)
     rec = recording(case, cfg, cache)
     cfg = cfg or load_config()
