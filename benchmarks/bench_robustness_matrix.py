@@ -10,8 +10,10 @@ member rate learned online on the load-cell corner, the consider term elsewhere 
 ("after"), and that with the static parameters also considered on the corners without a load
 cell ("wide"). The truth of
 the SEA-side effects is the physical lever's (:func:`~vertex_suspension.sim.robustness.physical_truth`).
-Prints one JSON object:
-``coverage_min``, ``sigma_ratio_median`` (after; ``*_before`` likewise), the monitor's
+Each variant runs the rover's estimator on the recording and is scored on the frames it publishes
+(:func:`~vertex_suspension.sim.robustness.run_frames`), and "shipped" is the node's default
+parameters. Prints one JSON object:
+``coverage_min``, ``sigma_ratio_median`` (shipped; ``*_before``, ``*_after`` likewise), the monitor's
 ``monitor_detection_rate`` (injected effects: a first ERROR within 10 s of the excitation; the
 excitation is the impulse at 2 s or the start of the sweep) and ``monitor_false_alarms_per_hour``
 (clean runs of ``--clean-minutes`` of sweeps and impulses). ``--markdown FILE`` writes both
@@ -45,7 +47,9 @@ AFTER = R.Honesty(consider=True, monitor=True, pin_gap=PIN_GAP, member_rate=Memb
 #: without a load cell (their member forces are read through the statics)
 WIDE = R.Honesty(consider=True, monitor=True, pin_gap=PIN_GAP, member_rate=MemberRateSettings(),
                  consider_unmeasured=("go.k_upper", "go.k_lower", "sprung_mass", "swingarm_mass", "load_share"))
-VARIANTS = {"before": BEFORE, "previous": PREVIOUS, "after": AFTER, "wide": WIDE}
+#: what ships: the node's default parameters (the estimator as the node and the replay run it)
+SHIPPED = R.shipped()
+VARIANTS = {"before": BEFORE, "previous": PREVIOUS, "after": AFTER, "wide": WIDE, "shipped": SHIPPED}
 EXCITATION_S = {"impulse": 2.0, "sweep": 0.0}
 
 
@@ -76,13 +80,16 @@ def detection_table(results) -> dict[str, dict[str, str]]:
     return {e: {c: f"{h}/{n}" for c, (h, n) in row.items()} for e, row in out.items()}
 
 
-def false_alarms(minutes: float, workers: int, corners=CORNER_NAMES, honesty: R.Honesty = AFTER,
+def false_alarms(minutes: float, workers: int, corners=CORNER_NAMES, honesty: R.Honesty | None = None,
                  first_seed: int = 1, scenarios: tuple[str, ...] = R.SCENARIOS + R.TERRAIN_SCENARIOS
                  ) -> tuple[float, float, int, dict]:
     """Clean-model runs until ``minutes`` of data, each corner, new seeds: impulses and sweeps,
     with and without a terrain torque the filter does not run (``*_terrain``, the harder
     half). Returns the rate per hour, the hours, the alarms and the alarms per scenario."""
     scen = tuple(scenarios)
+    if honesty is None:                  # what ships, with the monitor on (its false alarms are the figure)
+        from dataclasses import replace as _replace
+        honesty = _replace(SHIPPED, monitor=True)
     cases, total, seed = [], 0.0, first_seed
     while total < minutes * 60.0:
         for c in corners:
@@ -189,11 +196,11 @@ def main() -> int:
     else:
         both = _run_streaming(cases, a.workers, a.stream, cache)
     per = {name: [row[i] for row in both] for i, name in enumerate(VARIANTS)}
-    after = per["after"]
+    after = per["shipped"]              # the headline figures: the estimator as it ships
     sums = {name: R.summary(rs) for name, rs in per.items()}
     sums.update({f"{name}_{c}": R.summary([r for r in rs if r.case.corner == c])
                  for name, rs in per.items() for c in ("fr", "fl")})
-    sa = sums["after"]
+    sa = sums["shipped"]
     rate, hit, n = detection(after)
     fa, hours, alarms, fa_per = (false_alarms(1.0 if a.quick else a.clean_minutes, a.workers,
                                               ("fl", "fr") if a.quick else tuple(a.corners.split(",")))
@@ -202,7 +209,7 @@ def main() -> int:
            "coverage_max": sa["coverage_max"],
            "coverage_in_band": sa["in_band"], "sigma_ratio_median": sa["sigma_ratio_median"],
            "valid_mean": sa["valid_mean"], "cases_sigma_ratio_le_3": sa["cases_sigma_ratio_le_3"],
-           **{f"{k}_{name}": v for name, sm in sums.items() if name != "after" for k, v in
+           **{f"{k}_{name}": v for name, sm in sums.items() if name != "shipped" for k, v in
               (("coverage_min", sm["coverage_min"]), ("coverage_in_band", sm["in_band"]),
                ("sigma_ratio_median", sm["sigma_ratio_median"]), ("valid_mean", sm["valid_mean"]),
                ("cases_sigma_ratio_le_3", sm["cases_sigma_ratio_le_3"]))},
@@ -214,6 +221,7 @@ def main() -> int:
     if a.markdown:
         titles = {"before": "before (nominal filter)", "previous": "previous (static consider term + monitor)",
                   "after": "after (pin gap + learned member rate + consider term + monitor)",
+                  "shipped": "shipped (the node's default parameters)",
                   "wide": "after, wide (also the static parameters considered on the corners without a load cell)"}
         Path(a.markdown).write_text("".join(f"## {titles[name]}\n\n{R.markdown(rs)}\n\n" for name, rs in per.items()))
     if a.json_out:

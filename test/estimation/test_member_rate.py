@@ -181,9 +181,10 @@ def test_a_load_cell_sample_waits_until_its_drive_length_is_known(config):
     lr = LiveMemberRate(CornerModel(config.corner("fr")))
     act = ActuatorInput(0.05)
     pushed = []
-    lr.rate.push = lambda t, f, th, d, v: pushed.append((t, f, th, d, v)) or True
+    lr.rate.add = lambda f, th, d, v: pushed.append((f, th, d, v)) or True
     released = [(0.98, 0.30, True), (0.99, 9.9, False), (1.00, 0.31, False)]   # the glitch's are not read
     act.push(1.00, 0.500, 0.0)
+    assert not lr.rate.excited(0.9, 0.0)                  # the force was 0 N 0.1 s before: excited
     lr.load_cell(1.0, 2000.0)
     lr.update(1.04, act, released)
     assert pushed == [] and len(lr.pending) == 1          # t_i + lag = 1.05 is later than the frame
@@ -192,8 +193,8 @@ def test_a_load_cell_sample_waits_until_its_drive_length_is_known(config):
     act.push(1.06, 0.506, 0.1)
     lr.update(1.06, act, released)
     assert len(pushed) == 1 and not lr.pending
-    t, f, th, d, v = pushed[0]
-    assert (t, f, th) == (1.0, 2000.0, 0.30)
+    f, th, d, v = pushed[0]
+    assert (f, th) == (2000.0, 0.30)
     assert d == pytest.approx(0.5 + 0.006 * (0.05 / 0.06))   # the report interpolated at t_i + lag
     for k in range(600):                                  # bounded: the oldest waiting samples dropped
         lr.load_cell(2.0 + 0.001 * k, 1.0)

@@ -30,6 +30,7 @@ changed (or an effect added).
 """
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -98,13 +99,33 @@ class MemberRate:
         if not all(math.isfinite(v) for v in (t, force, theta, d_in, d_rate)):
             self.rejected += 1
             return False
+        if not self.excited(t, force):
+            return False
+        return self.add(force, theta, d_in, d_rate)
+
+    def excited(self, t: float, force: float) -> bool:
+        """The force sample (t, force) into the excitation window; whether the force has moved
+        by more than ``excitation_force`` within ``excitation_window`` (only then is a sample a
+        point of the regression: at rest the points add nothing but the noise's weight)."""
+        if not (math.isfinite(t) and math.isfinite(force)):
+            return False
         s = self.settings
         w = self._recent
         w.append((float(t), float(force)))
         while w and w[0][0] < t - s.excitation_window:
             w.popleft()
-        f = [x for _, x in w]
-        if max(f) - min(f) <= s.excitation_force:
+        lo = hi = w[0][1]
+        for _, x in w:
+            if x < lo:
+                lo = x
+            elif x > hi:
+                hi = x
+        return hi - lo > s.excitation_force
+
+    def add(self, force: float, theta: float, d_in: float, d_rate: float = 0.0) -> bool:
+        """One excited sample into the regression (see :meth:`push`, which decides that first)."""
+        if not all(math.isfinite(v) for v in (force, theta, d_in, d_rate)):
+            self.rejected += 1
             return False
         x = float(member_deflection(self.model, theta, d_in))
         if not math.isfinite(x):
@@ -249,10 +270,11 @@ class LiveMemberRate:
     :meth:`correction` gives the corner's outputs' change and added one-sigma at an angle."""
 
     def __init__(self, model: CornerModel, settings: MemberRateSettings = MemberRateSettings(),
-                 pending_max: int = 512):
+                 pending_max: int = 512, sensitivity: tuple[np.ndarray, np.ndarray] | None = None):
         self.rate = MemberRate(model, settings)
-        self.theta, self.sens = rate_sensitivity(model)
-        self._cols = [self.sens[:, i].copy() for i in range(len(RATE_CORRECTED))]
+        self.theta, self.sens = sensitivity if sensitivity is not None else rate_sensitivity(model)
+        self._grid = self.theta.tolist()
+        self._rows = self.sens.tolist()
         self.pending: deque[tuple[float, float]] = deque()
         self.pending_max = pending_max
         self.dropped = 0
@@ -278,6 +300,8 @@ class LiveMemberRate:
             if ti + lag > t or ti + lag > newest:
                 return
             p.popleft()
+            if not self.rate.excited(ti, f):
+                continue                       # at rest: not a point (nothing else to compute)
             th = None
             for tr, x, ok in reversed(released):
                 if tr <= ti and ok:
@@ -287,12 +311,25 @@ class LiveMemberRate:
                 self.no_encoder += 1
                 continue
             d, v = actuator.at(ti)
-            self.rate.push(ti, f, th, d, v)
+            self.rate.add(f, th, d, v)
 
     def correction(self, theta: float) -> tuple[list[float], list[float], bool]:
         """At swingarm angle ``theta``: per :data:`RATE_CORRECTED` output the change of its value
         (sensitivity x u) and the one-sigma to add in quadrature (sensitivity x sigma_u), and
         whether the linear member is rejected (misfit)."""
         u_, su, misfit = self.rate.state()
-        g = [float(np.interp(theta, self.theta, c)) for c in self._cols]
+        g = interp_row(self._grid, self._rows, theta)
         return [x * u_ for x in g], [abs(x) * su for x in g], misfit
+
+
+def interp_row(grid: list[float], rows: list[list[float]], theta: float) -> list[float]:
+    """The row of a table over the travel at ``theta``, interpolated linearly and clamped to the
+    grid's ends (as ``np.interp``, on plain lists: the frames read it at every message)."""
+    th = float(theta)
+    if th <= grid[0]:
+        return rows[0]
+    if th >= grid[-1]:
+        return rows[-1]
+    i = bisect.bisect_right(grid, th)
+    w = (th - grid[i - 1]) / (grid[i] - grid[i - 1])
+    return [(1.0 - w) * a + w * b for a, b in zip(rows[i - 1], rows[i])]

@@ -32,10 +32,34 @@ from . import frames as F
 from .consider import CONSIDER_OUTPUTS, ConsiderSettings, ConsiderTable
 from .corner import offset_quantisation_sigma
 from .margins import MARGINS, MarginSettings, margin_limits
-from .member_rate import RATE_CORRECTED, LiveMemberRate, MemberRateSettings
+from .member_rate import RATE_CORRECTED, LiveMemberRate, MemberRateSettings, interp_row
 from .pipeline import CornerPipeline, PipelineSettings
 from .vehicle import VehicleGeometry
 
+
+
+#: the consider tables and the member rate's sensitivity, per corner model and settings: built once
+#: per process (0.15 s each), not at every (re)start of the estimator
+_TABLES: dict = {}
+
+
+def _table(model: CornerModel, settings: ConsiderSettings) -> ConsiderTable:
+    key = ("consider", model.params, settings)
+    if key not in _TABLES or getattr(model, "extra", None):
+        if getattr(model, "extra", None):
+            return ConsiderTable.build(model, settings)
+        _TABLES[key] = ConsiderTable.build(model, settings)
+    return _TABLES[key]
+
+
+def _sensitivity(model: CornerModel):
+    from .member_rate import rate_sensitivity
+    key = ("rate", model.params)
+    if getattr(model, "extra", None):
+        return rate_sensitivity(model)
+    if key not in _TABLES:
+        _TABLES[key] = rate_sensitivity(model)
+    return _TABLES[key]
 
 
 @dataclass
@@ -128,7 +152,8 @@ class VehicleEstimator:
         self._lo, self._hi, self._corner_of = A.bounds_table(self._plaus, cs, layout)
         mrs = self.settings.member_rate
         #: the learned member rate, per corner with a load cell (None: off)
-        self._member_rate = ({c: LiveMemberRate(self.pipelines[c].model, mrs) for c in cs
+        self._member_rate = ({c: LiveMemberRate(self.pipelines[c].model, mrs, sensitivity=_sensitivity(
+                              self.pipelines[c].model)) for c in cs
                               if self.pipelines[c].model.params.load_cell} if mrs is not None else {})
         self._consider = None
         if self.settings.consider is not None:
@@ -137,7 +162,10 @@ class VehicleEstimator:
                 csc = self.settings.consider
                 if c in self._member_rate:          # the learned rate carries the member's uncertainty
                     csc = replace(csc, parameters=tuple(q for q in csc.parameters if q != "sea.bushing_rate"))
-                self._consider[c] = ConsiderTable.build(self.pipelines[c].model, csc) if csc.parameters else None
+                self._consider[c] = _table(self.pipelines[c].model, csc) if csc.parameters else None
+        self._consider_rows = [(t.theta.tolist(), t.sigma.tolist()) if t is not None else None
+                               for t in (self._consider.get(c) for c in cs)] if self._consider is not None else []
+        self._honesty_layout()
         #: the offset's floor from the rest angle's quantisation (:func:`.corner.offset_quantisation_sigma`)
         self._offset_floor = [offset_quantisation_sigma(self.pipelines[c].model) for c in cs]
         self._offset_at = self._dest[:, F.ROW.index("actuator_offset")].tolist()
@@ -481,6 +509,7 @@ class VehicleEstimator:
     #: the row entries flagged invalid while a corner's model is inconsistent
     _DEGRADED = ("phi", "actuator_offset", *FORCE_QUANTITIES, *MARGINS)
     _row_at = {q: k for k, q in enumerate(F.ROW)}
+    _MR_ACT = RATE_CORRECTED.index("actuator_force")
 
     def _honesty(self, t: float, V: np.ndarray, SG: np.ndarray, VALID: np.ndarray) -> None:
         """The learned member rate's correction (:class:`.member_rate.LiveMemberRate`: values
@@ -488,47 +517,57 @@ class VehicleEstimator:
         linear member does not fit), the consider term added to the one-sigma values (force
         margins re-checked against their uncertainty limit), and a corner whose monitor reports
         the model inconsistent degraded: phi, the offset, the forces and the margins flagged
-        invalid."""
-        ms = self.settings.margins
-        at = self._row_at
+        invalid. Plain floats and precomputed buffer positions (:meth:`_honesty_layout`): it runs
+        at every message."""
+        limit = self.settings.margins.max_force_sigma
+        hypot = math.hypot
         for j, c in enumerate(self.corner_names):
-            d = self._dest[j]
-            th = d[at["theta"]]
+            th, mr_at, act, margin, cons_at, marg_at, degraded = self._hpos[j]
+            theta = float(V[th])
+            finite = theta == theta and abs(theta) != math.inf
             mr = self._member_rate.get(c)
             if mr is not None:
-                pipe = self.pipelines[c]
+                pipe = self._pipeline_list[j]
                 mr.update(t, pipe.estimator.actuator, pipe.released)
-                if np.isfinite(V[th]):
-                    dv, ds, misfit = mr.correction(float(V[th]))
-                    ka = d[at["actuator_force"]]
-                    f_old = float(V[ka])
-                    for q, a, b in zip(RATE_CORRECTED, dv, ds):
-                        k = d[at[q]]
-                        V[k] += a
-                        SG[k] = math.hypot(SG[k], b)
-                    k = d[at["actuator_margin"]]            # rating - |F|: moves with the force
-                    V[k] += abs(f_old) - abs(float(V[ka]))
-                    SG[k] = math.hypot(SG[k], ds[RATE_CORRECTED.index("actuator_force")])
-                    if SG[k] > ms.max_force_sigma:
-                        VALID[k] = False
+                if finite:
+                    dv, ds, misfit = mr.correction(theta)
+                    f_old = float(V[act])
+                    for k, a, b in zip(mr_at, dv, ds):
+                        V[k] = float(V[k]) + a
+                        SG[k] = hypot(float(SG[k]), b)
+                    # rating - |F|: the actuator margin moves with the force
+                    V[margin] = float(V[margin]) + abs(f_old) - abs(float(V[act]))
+                    SG[margin] = sg = hypot(float(SG[margin]), ds[self._MR_ACT])
+                    if sg > limit:
+                        VALID[margin] = False
                     if misfit:
-                        for q in self._DEGRADED:
-                            VALID[d[at[q]]] = False
+                        for k in degraded:
+                            VALID[k] = False
             table = self._consider[c] if self._consider is not None else None
-            if table is not None and np.isfinite(V[th]):
-                cs = table.at(float(V[th]))
-                for q in CONSIDER_OUTPUTS:
-                    k = d[at[q]]
-                    SG[k] = math.hypot(SG[k], cs[q])
-                for name, q in self._MARGIN_OF.items():
-                    k = d[at[name]]
-                    SG[k] = math.hypot(SG[k], cs[q])
-                    if SG[k] > ms.max_force_sigma:
+            if table is not None and finite:
+                row = interp_row(*self._consider_rows[j], theta)
+                for k, x in zip(cons_at, row):
+                    SG[k] = hypot(float(SG[k]), x)
+                for k, i in marg_at:
+                    SG[k] = sg = hypot(float(SG[k]), row[i])
+                    if sg > limit:
                         VALID[k] = False
-            mon = self.pipelines[c].monitor
+            mon = self._pipeline_list[j].monitor
             if mon is not None and not mon.consistent:
-                for q in self._DEGRADED:
-                    VALID[d[at[q]]] = False
+                for k in degraded:
+                    VALID[k] = False
+
+    def _honesty_layout(self) -> None:
+        """Per corner the buffer positions :meth:`_honesty` writes, as Python ints."""
+        at = self._row_at
+        out = []
+        for j in range(len(self.corner_names)):
+            d = [int(x) for x in self._dest[j]]
+            out.append((d[at["theta"]], [d[at[q]] for q in RATE_CORRECTED], d[at["actuator_force"]],
+                        d[at["actuator_margin"]], [d[at[q]] for q in CONSIDER_OUTPUTS],
+                        [(d[at[name]], CONSIDER_OUTPUTS.index(q)) for name, q in self._MARGIN_OF.items()],
+                        [d[at[q]] for q in self._DEGRADED]))
+        self._hpos = out
 
     def _consistency_entries(self, frame: Frame, stamp_ns: int) -> None:
         """``c/model_consistency`` on the regime topic: the monitor's largest standardised

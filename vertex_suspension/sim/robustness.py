@@ -415,15 +415,30 @@ def run_case(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg
     cfg = cfg or load_config()
     nominal = CornerModel(cfg.corner(case.corner))
     truth = physical_truth(case, rec, cfg)
-    out = []
+    out, seen = [], {}
     for h in variants:
+        key = repr(h)
+        if key in seen:                  # the same estimator twice (e.g. "after" is what ships)
+            out.append(seen[key])
+            continue
         frames, ve = run_frames(cfg, case.corner, rec, vehicle_settings(h, bool(nominal.params.load_cell)))
         valid = {q: np.array([f.valid[q] for f in frames], bool) for q in QUANTITIES}
         mon = ve.pipelines[case.corner].monitor
         out.append(CaseResult(case, evaluate(frames, truth, valid),
                               mon.alarms if mon is not None else 0,
                               mon.first_alarm if mon is not None else math.nan))
+        seen[key] = out[-1]
     return out if isinstance(honesty, tuple) else out[0]
+
+
+def shipped() -> Honesty:
+    """The honesty options of the estimator as it ships: the node's default parameters."""
+    from ..ros import node_params
+    _, v, _ = node_params.build(node_params.defaults())
+    return Honesty(consider=v.consider is not None, monitor=v.pipeline.monitor is not None,
+                   consider_settings=v.consider or ConsiderSettings(),
+                   monitor_settings=v.pipeline.monitor or MonitorSettings(),
+                   pin_gap=v.pipeline.estimator.pin_gap, member_rate=v.member_rate)
 
 
 def run_case_harness(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg: VertexConfig | None = None,
