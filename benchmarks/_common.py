@@ -41,4 +41,7 @@ def push_tick(ve, recs: dict, k: int, stamp_ns: int) -> None:
         pipe.push_actuator(tt, r.actuator_d[k], r.actuator_velocity[k])
         if r.load_cell_t is not None:
             pipe.push_load_cell(tt, r.load_cell_force[k])
+            mr = getattr(ve, "_member_rate", {}).get(c)
+            if mr is not None:           # the learned member rate's feed (VehicleEstimator.load_cell)
+                mr.load_cell(tt, r.load_cell_force[k])
         pipe.push_encoder(tt, r.encoder_theta[k])

@@ -42,11 +42,7 @@ CLOCK = [time.perf_counter]
 def _step(ve, recs, k, st):
     clock = CLOCK[0]
     a = clock()
-    push_tick(ve, recs, k, st)
-    if ve._member_rate:                  # the load cell as VehicleEstimator.load_cell feeds it
-        tt = ve._t(st)
-        for c, mr in ve._member_rate.items():
-            mr.load_cell(tt, recs[c].load_cell_force[k])
+    push_tick(ve, recs, k, st)           # (the learned member rate's feed included)
     ve.frames(st)
     return clock() - a
 

@@ -178,10 +178,10 @@ def test_a_load_cell_sample_waits_until_its_drive_length_is_known(config):
     before t_i that the glitch filter passed."""
     from vertex_suspension.estimation.corner import ActuatorInput
     from vertex_suspension.estimation.member_rate import LiveMemberRate
-    lr = LiveMemberRate(CornerModel(config.corner("fr")))
+    lr = LiveMemberRate(CornerModel(config.corner("fr")), batch=1)
     act = ActuatorInput(0.05)
     pushed = []
-    lr.rate.add = lambda f, th, d, v: pushed.append((f, th, d, v)) or True
+    lr.rate.add_many = lambda f, th, d, v: pushed.extend(zip(f, th, d, v)) or len(f)
     released = [(0.98, 0.30, True), (0.99, 9.9, False), (1.00, 0.31, False)]   # the glitch's are not read
     act.push(1.00, 0.500, 0.0)
     assert not lr.rate.excited(0.9, 0.0)                  # the force was 0 N 0.1 s before: excited
@@ -204,6 +204,24 @@ def test_a_load_cell_sample_waits_until_its_drive_length_is_known(config):
 @pytest.fixture(scope="module")
 def softer_impulse():
     return R.recording(R.Case("bushing_rate-30%", "impulse", "fr"))
+
+
+def test_a_batch_of_samples_is_the_same_regression_as_one_by_one(config):
+    model = CornerModel(config.corner("fr"))
+    rng = np.random.default_rng(3)
+    f = rng.normal(-3000.0, 2000.0, 40)
+    th = 0.25 + 1e-5 * f / 100.0 + rng.normal(0.0, 1e-4, 40)
+    d = rng.normal(0.546, 1e-3, 40)
+    v = rng.normal(0.0, 0.01, 40)
+    one, many = MemberRate(model), MemberRate(model)
+    for x in zip(f, th, d, v):
+        assert one.add(*x)
+    assert many.add_many(f[:25], th[:25], d[:25], v[:25]) == 25
+    assert many.add_many(np.r_[f[25:], np.nan], np.r_[th[25:], 0.3], np.r_[d[25:], 0.5], np.r_[v[25:], 0.0]) == 15
+    assert many.points == one.points == 40 and many.rejected == 1
+    np.testing.assert_allclose(many._zz, one._zz, rtol=1e-12)
+    np.testing.assert_allclose(many._zx, one._zx, rtol=1e-12)
+    assert many.estimate() == pytest.approx(one.estimate(), rel=1e-9)
 
 
 def test_the_frames_carry_the_rate_learned_from_the_recording(config, softer_impulse):

@@ -87,7 +87,9 @@ class MemberRate:
         self._zz = np.zeros((4, 4))
         self._zx = np.zeros(4)
         self._xx = 0.0
-        self._recent: deque[tuple[float, float]] = deque(maxlen=settings.window_max)
+        #: the excitation window's candidates for its largest and smallest force (monotonic queues)
+        self._hi: deque[tuple[float, float]] = deque(maxlen=settings.window_max)
+        self._lo: deque[tuple[float, float]] = deque(maxlen=settings.window_max)
         self.points = 0
         self.rejected = 0
         self._state: tuple[int, tuple[float, float, bool]] | None = None   # (points, state()) cached
@@ -110,17 +112,21 @@ class MemberRate:
         if not (math.isfinite(t) and math.isfinite(force)):
             return False
         s = self.settings
-        w = self._recent
-        w.append((float(t), float(force)))
-        while w and w[0][0] < t - s.excitation_window:
-            w.popleft()
-        lo = hi = w[0][1]
-        for _, x in w:
-            if x < lo:
-                lo = x
-            elif x > hi:
-                hi = x
-        return hi - lo > s.excitation_force
+        t, force = float(t), float(force)
+        # the window's largest and smallest force: monotonic queues of (t, force), O(1) amortised
+        hi, lo = self._hi, self._lo
+        while hi and hi[-1][1] <= force:
+            hi.pop()
+        hi.append((t, force))
+        while lo and lo[-1][1] >= force:
+            lo.pop()
+        lo.append((t, force))
+        start = t - s.excitation_window
+        while hi[0][0] < start:
+            hi.popleft()
+        while lo[0][0] < start:
+            lo.popleft()
+        return hi[0][1] - lo[0][1] > s.excitation_force
 
     def add(self, force: float, theta: float, d_in: float, d_rate: float = 0.0) -> bool:
         """One excited sample into the regression (see :meth:`push`, which decides that first)."""
@@ -142,6 +148,29 @@ class MemberRate:
         self._xx += x * x
         self.points += 1
         return True
+
+    def add_many(self, force, theta, d_in, d_rate) -> int:
+        """Excited samples into the regression at once (arrays; :meth:`add` each, with one
+        vectorised kinematic snapshot and one accumulation); returns the number taken."""
+        f, th, d, v = (np.asarray(a, float) for a in (force, theta, d_in, d_rate))
+        ok = np.isfinite(f) & np.isfinite(th) & np.isfinite(d) & np.isfinite(v)
+        x = np.full(f.shape, np.nan)
+        if ok.any():
+            x[ok] = member_deflection(self.model, th[ok], d[ok])
+        ok &= np.isfinite(x)
+        self.rejected += int(f.size - ok.sum())
+        if not ok.any():
+            return 0
+        fx, x, v = -f[ok], x[ok], v[ok]
+        if self._f0 is None:
+            self._f0 = float(fx[0])
+        fc = fx - self._f0
+        Z = np.column_stack([fc, np.ones_like(fc), v, fc * fc])
+        self._zz += Z.T @ Z
+        self._zx += Z.T @ x
+        self._xx += float(x @ x)
+        self.points += int(x.size)
+        return int(x.size)
 
     def _solve(self, k: int) -> tuple[np.ndarray, np.ndarray, float] | None:
         """The least-squares fit on the first k regressors: (coefficients, their covariance
@@ -264,14 +293,19 @@ class LiveMemberRate:
     ``released`` record) and the lag-compensated drive length and rate at t_i
     (:meth:`~.corner.ActuatorInput.at`): causal, and the same inputs on every back-end (raw
     samples and the pipeline's rulings, never the filter's state). Bounded: at most
-    ``pending_max`` samples wait (the oldest dropped, counted), each costs one kinematic
-    snapshot and a 4x4 accumulation, the regression is re-solved once per new point.
+    ``pending_max`` samples wait (the oldest dropped, counted); the excited ones go into the
+    regression ``batch`` at a time (one vectorised kinematic snapshot and one accumulation, then
+    one re-solve: up to ``batch`` samples, 0.1 s at 100 Hz, later than one by one), and a batch
+    is closed at once when the excitation ends.
 
     :meth:`correction` gives the corner's outputs' change and added one-sigma at an angle."""
 
     def __init__(self, model: CornerModel, settings: MemberRateSettings = MemberRateSettings(),
-                 pending_max: int = 512, sensitivity: tuple[np.ndarray, np.ndarray] | None = None):
+                 pending_max: int = 512, sensitivity: tuple[np.ndarray, np.ndarray] | None = None,
+                 batch: int = 10):
         self.rate = MemberRate(model, settings)
+        self.batch = batch
+        self._batch: list[tuple[float, float, float, float]] = []
         self.theta, self.sens = sensitivity if sensitivity is not None else rate_sensitivity(model)
         self._grid = self.theta.tolist()
         self._rows = self.sens.tolist()
@@ -301,6 +335,8 @@ class LiveMemberRate:
                 return
             p.popleft()
             if not self.rate.excited(ti, f):
+                if self._batch:                # the excitation ended: its last points count now
+                    self._flush()
                 continue                       # at rest: not a point (nothing else to compute)
             th = None
             for tr, x, ok in reversed(released):
@@ -311,7 +347,14 @@ class LiveMemberRate:
                 self.no_encoder += 1
                 continue
             d, v = actuator.at(ti)
-            self.rate.add(f, th, d, v)
+            self._batch.append((f, th, d, v))
+            if len(self._batch) >= self.batch:
+                self._flush()
+
+    def _flush(self) -> None:
+        b = self._batch
+        self.rate.add_many(*zip(*b))
+        b.clear()
 
     def correction(self, theta: float) -> tuple[list[float], list[float], bool]:
         """At swingarm angle ``theta``: per :data:`RATE_CORRECTED` output the change of its value
