@@ -49,7 +49,9 @@ WIDE = R.Honesty(consider=True, monitor=True, pin_gap=PIN_GAP, member_rate=Membe
                  consider_unmeasured=("go.k_upper", "go.k_lower", "sprung_mass", "swingarm_mass", "load_share"))
 #: what ships: the node's default parameters (the estimator as the node and the replay run it)
 SHIPPED = R.shipped()
-VARIANTS = {"before": BEFORE, "previous": PREVIOUS, "after": AFTER, "wide": WIDE, "shipped": SHIPPED}
+ALL_VARIANTS = {"before": BEFORE, "previous": PREVIOUS, "after": AFTER, "wide": WIDE, "shipped": SHIPPED}
+#: the variants run (``--variants``; "shipped" is always run: the headline figures are its)
+VARIANTS = {k: ALL_VARIANTS[k] for k in ("before", "after", "shipped")}
 EXCITATION_S = {"impulse": 2.0, "sweep": 0.0}
 
 
@@ -100,6 +102,9 @@ def false_alarms(minutes: float, workers: int, corners=CORNER_NAMES, honesty: R.
     res = R.run_matrix(cases, honesty, workers)
     alarms = sum(r.alarms for r in res)
     per = {s: sum(r.alarms for r in res if r.case.scenario == s) for s in scen}
+    # the learned member rate's rejections of the linear member on clean data (its corner invalid)
+    per["member_rate_misfit_runs"] = sum(1 for r in res if math.isfinite(r.first_misfit))
+    per["clean_valid_min"] = min(min(r.metrics[q]["valid"] for q in R.HEADLINE) for r in res) if res else math.nan
     return alarms / (total / 3600.0), total / 3600.0, alarms, per
 
 
@@ -130,7 +135,7 @@ def oracle(corners, workers: int, cache: str | None, stream: str = "") -> list[d
 
 def _result(d: dict) -> R.CaseResult:
     case = R.Case(d["truth"], d["scenario"], d["corner"], d["seed"])
-    return R.CaseResult(case, d["metrics"], d["alarms"], d["first_alarm_s"])
+    return R.CaseResult(case, d["metrics"], d["alarms"], d["first_alarm_s"], d.get("first_misfit_s", math.nan))
 
 
 def _run_streaming(cases, workers: int, stream: str, cache: str | None = None) -> list:
@@ -172,7 +177,15 @@ def main() -> int:
     ap.add_argument("--false-alarms-only", action="store_true",
                     help="only the false-alarm rate: --clean-minutes of terrain data from --first-seed")
     ap.add_argument("--first-seed", type=int, default=1)
+    ap.add_argument("--variants", type=str, default="before,after,shipped",
+                    help=f"estimators to run, of {', '.join(ALL_VARIANTS)} (shipped always)")
     a = ap.parse_args()
+    names = list(dict.fromkeys([*a.variants.split(","), "shipped"]))
+    bad = [n for n in names if n not in ALL_VARIANTS]
+    if bad:
+        ap.error(f"unknown variant(s) {', '.join(bad)}")
+    VARIANTS.clear()
+    VARIANTS.update({k: ALL_VARIANTS[k] for k in names})
     cache = a.cache or None
     if a.false_alarms_only:
         fa, hours, alarms, per = false_alarms(a.clean_minutes, a.workers, tuple(a.corners.split(",")),

@@ -94,8 +94,9 @@ class VehicleSettings:
     #: (:class:`.member_rate.LiveMemberRate`): phi, the GO and actuator forces, the wheel load and
     #: the offset corrected by it, their one-sigma widened by its uncertainty, and the corner's
     #: outputs invalid while the linear member does not fit the data; there it replaces the
-    #: consider term's member rate. None: off
-    member_rate: MemberRateSettings | None = None
+    #: consider term's member rate. None: off. On by default (what ships: the node's
+    #: ``member_rate``; docs/estimator_robustness.md, section 9)
+    member_rate: MemberRateSettings | None = field(default_factory=MemberRateSettings)
 
 
 class VehicleEstimator:

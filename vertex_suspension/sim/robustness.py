@@ -123,11 +123,15 @@ class CaseResult:
     metrics: dict[str, dict[str, float]]   #: quantity -> rmse, coverage, sigma_ratio, valid
     alarms: int = 0                        #: monitor ERRORs raised
     first_alarm: float = float("nan")      #: s, time of the first ERROR
+    #: s, time of the first frame in which the learned member rate rejected the linear member
+    #: (its corner's outputs invalid; NaN: never, or the rate not learned)
+    first_misfit: float = float("nan")
 
     def as_dict(self) -> dict:
         c = self.case
         return {"truth": c.truth, "scenario": c.scenario, "corner": c.corner, "seed": c.seed,
-                "alarms": self.alarms, "first_alarm_s": self.first_alarm, "metrics": self.metrics}
+                "alarms": self.alarms, "first_alarm_s": self.first_alarm, "first_misfit_s": self.first_misfit,
+                "metrics": self.metrics}
 
 
 def truth_model(cfg: VertexConfig, truth: str, corner: str) -> tuple[CornerModel, SensorModel]:
@@ -372,13 +376,16 @@ def run_frames(cfg: VertexConfig, corner: str, rec, settings, backend: str | Non
     receives it (the drive's report, the load cell, then the encoder at each time); one
     :class:`FrameSample` per swingarm message from the first whose angle is valid (before it the
     filter has no estimate yet), read from the frames it published. Returns the samples and the
-    estimator."""
+    estimator, whose ``first_misfit`` is the time [s] of the first frame in which its learned
+    member rate rejected the linear member (NaN: never)."""
     from ..estimation.vehicle_estimator import VehicleEstimator
     ve = VehicleEstimator(cfg, settings, corners=[corner], backend=backend)
     names = [corner]
     idx = None
     out = []
     lc = rec.load_cell_force
+    mr = ve._member_rate.get(corner)
+    ve.first_misfit = math.nan
     for t, kind, i in recording_events(rec):
         st = _T0_NS + int(round(float(t) * 1e9))
         if kind == ACTUATOR:
@@ -394,6 +401,8 @@ def run_frames(cfg: VertexConfig, corner: str, rec, settings, backend: str | Non
                 idx = {q: (pos[tp], fr[pos[tp]].names.index(f"{corner}/{q}")) for q, tp in _TOPIC_OF.items()}
             if not out and not fr[idx["theta"][0]].valid[idx["theta"][1]]:
                 continue                # no estimate yet (the filter starts): not an output to score
+            if mr is not None and ve.first_misfit != ve.first_misfit and mr.rate.state()[2]:
+                ve.first_misfit = (st - _T0_NS) * 1e-9
             out.append(FrameSample((st - _T0_NS) * 1e-9,
                                    {q: fr[a].values[b] for q, (a, b) in idx.items()},
                                    {q: fr[a].sigmas[b] for q, (a, b) in idx.items()},
@@ -426,7 +435,7 @@ def run_case(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg
         mon = ve.pipelines[case.corner].monitor
         out.append(CaseResult(case, evaluate(frames, truth, valid),
                               mon.alarms if mon is not None else 0,
-                              mon.first_alarm if mon is not None else math.nan))
+                              mon.first_alarm if mon is not None else math.nan, ve.first_misfit))
         seen[key] = out[-1]
     return out if isinstance(honesty, tuple) else out[0]
 
