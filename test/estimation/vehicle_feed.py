@@ -14,7 +14,9 @@ def feed(ve, recs, k: int, t_shift: int = 0):
     into ``ve`` as the node would; returns (stamp, frames of the swingarm message)."""
     st = T0 + int(round(recs["fr"].encoder_t[k] * 1e9)) + t_shift
     ve.actuator(st, NAMES, [recs[c].actuator_d[k] for c in NAMES], [recs[c].actuator_velocity[k] for c in NAMES])
-    ve.load_cell("fr", st, recs["fr"].load_cell_force[k])
+    # the load cell at its own time: the encoder stream carries extra spurious samples, so its
+    # index k is not the load cell's (the learned member rate needs the cell's stamps)
+    ve.load_cell("fr", T0 + int(round(recs["fr"].load_cell_t[k] * 1e9)) + t_shift, recs["fr"].load_cell_force[k])
     ve.imu(st, 0.0, 0.0, 0.0, 1.0)
     return st, ve.swingarm(st, NAMES, [recs[c].encoder_theta[k] for c in NAMES])
 
