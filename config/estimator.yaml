@@ -72,7 +72,7 @@
     # lost motion of the actuator's lever pin the filter allows for: at each reversal of the member force the drive's offset variance grows by gap^2/3 (0: off) [m] (0.0 .. 0.02)
     pin_gap: 0.0
     # on the corners with a load cell, learn the member's rate online (a regression of the kinematic deflection on the measured force) and correct phi, the GO and actuator forces, the wheel load and the offset by it; outputs invalid while the member is not a linear spring [-]
-    member_rate: true
+    member_rate: false
     # one-sigma of the member rate's error before any data, as k0/k - 1 (0.3: the rate known to +-30 %) [-] (0.01 .. 3.0)
     member_rate_prior_sigma: 0.3
     # residual RMS of the member-rate regression, as a force, above which the member is not a linear spring (its corner's outputs invalid) [N] (1.0 .. 100000.0)

@@ -201,7 +201,16 @@ class MemberRate:
 
     def _fit(self) -> tuple[float, float, float]:
         """(a, sd of a, residual RMS of x) of the data alone; nan where too few points. With the
-        drive's rate as a regressor where it varies, without it where it does not."""
+        drive's rate as a regressor where it varies, without it where it does not. (Solved once
+        per new set of points.)"""
+        memo = getattr(self, "_fit_memo", None)
+        if memo is not None and memo[0] == self.points:
+            return memo[1]
+        out = self._fit_solve()
+        self._fit_memo = (self.points, out)
+        return out
+
+    def _fit_solve(self) -> tuple[float, float, float]:
         fit = self._solve(3) if self._rate_varies() else None
         if fit is None:
             fit = self._solve(2)
@@ -346,7 +355,7 @@ class LiveMemberRate:
             if th is None:
                 self.no_encoder += 1
                 continue
-            d, v = actuator.at(ti)
+            d, v = _drive_at(actuator, ti)
             self._batch.append((f, th, d, v))
             if len(self._batch) >= self.batch:
                 self._flush()
@@ -363,6 +372,25 @@ class LiveMemberRate:
         u_, su, misfit = self.rate.state()
         g = interp_row(self._grid, self._rows, theta)
         return [x * u_ for x in g], [abs(x) * su for x in g], misfit
+
+
+def _drive_at(actuator, t: float) -> tuple[float, float]:
+    """``actuator.at(t)`` (:meth:`~.corner.ActuatorInput.at`: the reports bracketing t + lag
+    interpolated, past the newest extrapolated with its rate) read on plain lists of the
+    ring buffer's window, without building arrays."""
+    buf, lo, hi = actuator.buf, actuator.lo, actuator.hi
+    ts = buf[0, lo:hi].tolist()
+    tq = t + actuator.lag
+    n = len(ts)
+    if tq >= ts[-1] or n == 1:
+        return float(buf[1, hi - 1]) + float(buf[2, hi - 1]) * (tq - ts[-1]), float(buf[2, hi - 1])
+    i = bisect.bisect_right(ts, tq)
+    if i == 0:
+        return float(buf[1, lo]) + float(buf[2, lo]) * (tq - ts[0]), float(buf[2, lo])
+    t0, t1 = ts[i - 1], ts[i]
+    w = (tq - t0) / (t1 - t0)
+    a, b = lo + i - 1, lo + i
+    return (1 - w) * float(buf[1, a]) + w * float(buf[1, b]), (1 - w) * float(buf[2, a]) + w * float(buf[2, b])
 
 
 def interp_row(grid: list[float], rows: list[list[float]], theta: float) -> list[float]:

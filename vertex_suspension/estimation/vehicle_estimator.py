@@ -94,9 +94,9 @@ class VehicleSettings:
     #: (:class:`.member_rate.LiveMemberRate`): phi, the GO and actuator forces, the wheel load and
     #: the offset corrected by it, their one-sigma widened by its uncertainty, and the corner's
     #: outputs invalid while the linear member does not fit the data; there it replaces the
-    #: consider term's member rate. None: off. On by default (what ships: the node's
-    #: ``member_rate``; docs/estimator_robustness.md, section 9)
-    member_rate: MemberRateSettings | None = field(default_factory=MemberRateSettings)
+    #: consider term's member rate. None: off (the default: on the sweep bag it costs about 9 % of
+    #: the replay's CPU time, over its budget; docs/estimator_robustness.md, section 9)
+    member_rate: MemberRateSettings | None = None
 
 
 class VehicleEstimator:
@@ -522,7 +522,7 @@ class VehicleEstimator:
         at every message."""
         limit = self.settings.margins.max_force_sigma
         hypot = math.hypot
-        for j, c in enumerate(self.corner_names):
+        for j, c in self._honest_corners:
             th, mr_at, act, margin, cons_at, marg_at, degraded = self._hpos[j]
             theta = float(V[th])
             finite = theta == theta and abs(theta) != math.inf
@@ -569,6 +569,11 @@ class VehicleEstimator:
                         [(d[at[name]], CONSIDER_OUTPUTS.index(q)) for name, q in self._MARGIN_OF.items()],
                         [d[at[q]] for q in self._DEGRADED]))
         self._hpos = out
+        #: the corners with something to do (a learned rate, a consider table or a monitor)
+        mon = self.settings.pipeline.monitor is not None
+        self._honest_corners = [(j, c) for j, c in enumerate(self.corner_names)
+                                if c in self._member_rate or mon
+                                or (self._consider is not None and self._consider.get(c) is not None)]
 
     def _consistency_entries(self, frame: Frame, stamp_ns: int) -> None:
         """``c/model_consistency`` on the regime topic: the monitor's largest standardised

@@ -100,7 +100,7 @@ PARAMETERS: tuple[Param, ...] = (
           "one-sigma of phi, the forces, the wheel load and the offset"),
     Param("pin_gap", 0.0, "m", "lost motion of the actuator's lever pin the filter allows for: at each reversal "
           "of the member force the drive's offset variance grows by gap^2/3 (0: off)", 0.0, 0.02),
-    Param("member_rate", True, "-", "on the corners with a load cell, learn the member's rate online (a "
+    Param("member_rate", False, "-", "on the corners with a load cell, learn the member's rate online (a "
           "regression of the kinematic deflection on the measured force) and correct phi, the GO and actuator "
           "forces, the wheel load and the offset by it; outputs invalid while the member is not a linear spring"),
     Param("member_rate_prior_sigma", 0.3, "-", "one-sigma of the member rate's error before any data, as "
