@@ -49,7 +49,10 @@ WIDE = R.Honesty(consider=True, monitor=True, pin_gap=PIN_GAP, member_rate=Membe
                  consider_unmeasured=("go.k_upper", "go.k_lower", "sprung_mass", "swingarm_mass", "load_share"))
 #: what ships: the node's default parameters (the estimator as the node and the replay run it)
 SHIPPED = R.shipped()
-ALL_VARIANTS = {"before": BEFORE, "previous": PREVIOUS, "after": AFTER, "wide": WIDE, "shipped": SHIPPED}
+#: the learned member rate alone (what shipped for part of the round that measured it)
+MEMBER_RATE = R.Honesty(member_rate=MemberRateSettings())
+ALL_VARIANTS = {"before": BEFORE, "previous": PREVIOUS, "after": AFTER, "wide": WIDE, "member_rate": MEMBER_RATE,
+                "shipped": SHIPPED}
 #: the variants run (``--variants``; "shipped" is always run: the headline figures are its)
 VARIANTS = {k: ALL_VARIANTS[k] for k in ("before", "after", "shipped")}
 EXCITATION_S = {"impulse": 2.0, "sweep": 0.0}
@@ -234,6 +237,7 @@ def main() -> int:
     if a.markdown:
         titles = {"before": "before (nominal filter)", "previous": "previous (static consider term + monitor)",
                   "after": "after (pin gap + learned member rate + consider term + monitor)",
+                  "member_rate": "the learned member rate alone",
                   "shipped": "shipped (the node's default parameters)",
                   "wide": "after, wide (also the static parameters considered on the corners without a load cell)"}
         Path(a.markdown).write_text("".join(f"## {titles[name]}\n\n{R.markdown(rs)}\n\n" for name, rs in per.items()))
