@@ -342,9 +342,9 @@ def vehicle_settings(h: Honesty, corner_has_load_cell: bool, base=None):
     ``h`` set, every one of them explicitly (so a default does not leak into "before")."""
     from dataclasses import replace as _replace
 
-    from ..ros import node_params
-    if base is None:
-        _, base, _ = node_params.build(node_params.defaults())
+    from ..estimation.vehicle_estimator import VehicleSettings
+    if base is None:            # the node's default parameters are VehicleSettings() (a tested identity)
+        base = VehicleSettings()
     cs = h.consider_settings
     if h.consider_unmeasured and not corner_has_load_cell:
         cs = _replace(cs, parameters=tuple(dict.fromkeys(cs.parameters + h.consider_unmeasured)))
@@ -442,8 +442,8 @@ def run_case(case: Case, honesty: Honesty | tuple[Honesty, ...] = Honesty(), cfg
 
 def shipped() -> Honesty:
     """The honesty options of the estimator as it ships: the node's default parameters."""
-    from ..ros import node_params
-    _, v, _ = node_params.build(node_params.defaults())
+    from ..estimation.vehicle_estimator import VehicleSettings
+    v = VehicleSettings()       # = the node's default parameters (test_parameter_file_is_the_node_defaults...)
     return Honesty(consider=v.consider is not None, monitor=v.pipeline.monitor is not None,
                    consider_settings=v.consider or ConsiderSettings(),
                    monitor_settings=v.pipeline.monitor or MonitorSettings(),
