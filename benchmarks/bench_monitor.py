@@ -22,8 +22,7 @@ import time
 import numpy as np
 
 from vertex_suspension.estimation.monitor import MonitorSettings
-from vertex_suspension.estimation.pipeline import (ACTUATOR, LOAD_CELL, CornerPipeline, PipelineSettings,
-                                                    recording_events)
+from vertex_suspension.estimation.pipeline import CornerPipeline, PipelineSettings, feed_recording
 from vertex_suspension.estimation.vehicle_estimator import VehicleEstimator, VehicleSettings
 from vertex_suspension.model.dynamics import CornerModel
 from vertex_suspension.model.params import load_config
@@ -67,17 +66,8 @@ def _monitor() -> dict:
 
 def _run_cpu(model, rec, backend: str) -> tuple[float, int]:
     pipe = CornerPipeline(model, PipelineSettings(), backend=backend)
-    n = 0
     a = time.process_time()
-    for t, kind, i in recording_events(rec):
-        if kind == ACTUATOR:
-            pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
-        elif kind == LOAD_CELL:
-            pipe.push_load_cell(t, rec.load_cell_force[i])
-        else:
-            pipe.push_encoder(t, rec.encoder_theta[i], rec.encoder_velocity[i], estimates=False)
-            n += 1
-    pipe.flush()
+    n = feed_recording(pipe, rec)
     return time.process_time() - a, n
 
 

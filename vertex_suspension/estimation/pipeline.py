@@ -921,6 +921,23 @@ def recording_events(rec, t_max: float = math.inf) -> list[tuple[float, int, int
     return ev
 
 
+def feed_recording(pipe: "CornerPipeline", rec, t_max: float = math.inf) -> int:
+    """Push a (synthetic) recording's samples, up to ``t_max``, into ``pipe`` in arrival order
+    (:func:`recording_events`; the encoder's with its velocity, no estimates returned), then
+    flush it; return how many encoder samples were pushed."""
+    n = 0
+    for t, kind, i in recording_events(rec, t_max):
+        if kind == ACTUATOR:
+            pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
+        elif kind == LOAD_CELL:
+            pipe.push_load_cell(t, rec.load_cell_force[i])
+        else:
+            pipe.push_encoder(t, rec.encoder_theta[i], rec.encoder_velocity[i], estimates=False)
+            n += 1
+    pipe.flush()
+    return n
+
+
 def run_recording(model: CornerModel, rec, settings: PipelineSettings | None = None,
                   use_velocity: bool = True, plausibility=None, log: bool = False, backend: str | None = None):
     """Feed a (synthetic) :class:`~vertex_suspension.sim.synthetic.Recording` through the pipeline

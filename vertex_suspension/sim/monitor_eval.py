@@ -18,7 +18,7 @@ import numpy as np
 
 from ..estimation.corner import EstimatorSettings
 from ..estimation.monitor import CornerMonitor, MonitorSettings
-from ..estimation.pipeline import ACTUATOR, LOAD_CELL, CornerPipeline, PipelineSettings, recording_events
+from ..estimation.pipeline import CornerPipeline, PipelineSettings, feed_recording
 from ..model.dynamics import CornerModel
 from ..model.params import load_config
 from . import injected
@@ -67,14 +67,7 @@ def innovation_log(case: R.Case, pin_gap: float = 0.002, cache: str | None = Non
                                                   estimator=EstimatorSettings(pin_gap=pin_gap)))
     mon = _LoggingMonitor(MonitorSettings())
     pipe.monitor = mon
-    for t, kind, i in recording_events(rec):
-        if kind == ACTUATOR:
-            pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
-        elif kind == LOAD_CELL:
-            pipe.push_load_cell(t, rec.load_cell_force[i])
-        else:
-            pipe.push_encoder(t, rec.encoder_theta[i], rec.encoder_velocity[i], estimates=False)
-    pipe.flush()
+    feed_recording(pipe, rec)
     streams = {}
     for s, rows in mon.log.items():
         a = np.array(rows, float).reshape(-1, 4)

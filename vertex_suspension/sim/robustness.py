@@ -27,7 +27,8 @@ from ..estimation.consider import CONSIDER_OUTPUTS, ConsiderSettings, ConsiderTa
 from ..estimation.corner import EstimatorSettings
 from ..estimation.member_rate import MemberRate, MemberRateSettings
 from ..estimation.monitor import MonitorSettings
-from ..estimation.pipeline import ACTUATOR, LOAD_CELL, CornerPipeline, PipelineSettings, recording_events, run_recording
+from ..estimation.pipeline import (ACTUATOR, LOAD_CELL, CornerPipeline, PipelineSettings, feed_recording,
+                                   recording_events, run_recording)
 from ..model import units as u
 from ..model.dynamics import CornerModel
 from ..model.params import CORNER_NAMES, VertexConfig, load_config
@@ -569,14 +570,7 @@ def _loglik(model: CornerModel, rec, t_max: float) -> np.ndarray:
                 rows.append((t, est.last_nis.get(_s, math.nan), float(np.ravel(est.ufilter.S)[0])))
             return used
         setattr(est, name, wrapped)
-    for t, kind, i in recording_events(rec, t_max):
-        if kind == ACTUATOR:
-            pipe.push_actuator(t, rec.actuator_d[i], rec.actuator_velocity[i])
-        elif kind == LOAD_CELL:
-            pipe.push_load_cell(t, rec.load_cell_force[i])
-        else:
-            pipe.push_encoder(t, rec.encoder_theta[i], rec.encoder_velocity[i], estimates=False)
-    pipe.flush()
+    feed_recording(pipe, rec, t_max)
     return np.array(rows, float).reshape(-1, 3)
 
 
