@@ -43,6 +43,8 @@ def warm_up_rest(values: dict[str, Any] | None = None) -> None:
     for exact in (True, False):
         kin = F._kinematics_of(0.26, 0.0, float(d[0]), 0.0, pv, exact)
         F._forces(0.26, 0.0, 0.0, kin, pv)
+    F.go_spring_force(0.0, pv)
+    F.see_member_law(0.0, pv)
     F.simulate_batch([p, p], np.array([0.26, 0.27]), 0.0, 0.05, actuator=float(d[0]))
     F.quasi_static_fast(p, th)
     fastoutputs.evaluate(pv, np.column_stack([th, z, z, z]), dd, 0.0, 1.0e4, 1.0e4, -0.2)
