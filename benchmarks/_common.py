@@ -45,3 +45,21 @@ def push_tick(ve, recs: dict, k: int, stamp_ns: int) -> None:
             if mr is not None:           # the learned member rate's feed (VehicleEstimator.load_cell)
                 mr.load_cell(tt, r.load_cell_force[k])
         pipe.push_encoder(tt, r.encoder_theta[k])
+
+
+def interleaved_tick_ms(ves: dict, recs: dict, clock: Callable[[], float] = time.perf_counter,
+                        skip: int = 100) -> dict:
+    """Per 100 Hz tick, the time [ms] of one tick (:func:`push_tick` and the frames) in each of
+    the vehicle estimators ``ves``, the estimators stepped in turn on the same samples so that the
+    machine's load hits them alike; the first ``skip`` ticks (numba, the filter's start) left out."""
+    times: dict[str, list[float]] = {k: [] for k in ves}
+    t0 = 1_700_000_000 * 10**9
+    for k in range(len(recs["fr"].encoder_t)):
+        st = t0 + int(round(recs["fr"].encoder_t[k] * 1e9))
+        for name, ve in ves.items():
+            a = clock()
+            push_tick(ve, recs, k, st)   # (the learned member rate's feed included)
+            ve.frames(st)
+            if k > skip:
+                times[name].append((clock() - a) * 1e3)
+    return times

@@ -32,19 +32,12 @@ from vertex_suspension.estimation.member_rate import MemberRateSettings
 from vertex_suspension.model.params import load_config
 from vertex_suspension.ros import node_params
 
-from _common import CORNERS as NAMES, impulse_recordings, push_tick  # noqa: E402
+from _common import CORNERS as NAMES, impulse_recordings, interleaved_tick_ms  # noqa: E402
 _CACHE: dict = {}
 
 
 CLOCK = [time.perf_counter]
 
-
-def _step(ve, recs, k, st):
-    clock = CLOCK[0]
-    a = clock()
-    push_tick(ve, recs, k, st)           # (the learned member rate's feed included)
-    ve.frames(st)
-    return clock() - a
 
 
 def _measure():
@@ -62,14 +55,7 @@ def _measure():
     ves = {"nominal": VehicleEstimator(cfg), "honest": VehicleEstimator(cfg, honest),
            "pin_gap": VehicleEstimator(cfg, gap), "member_rate": VehicleEstimator(cfg, rate),
            "all": VehicleEstimator(cfg, every), "shipped": node_params.make_estimator(node_params.defaults())}
-    times: dict[str, list[float]] = {k: [] for k in ves}
-    t0 = 1_700_000_000 * 10**9
-    for k in range(len(recs["fr"].encoder_t)):
-        st = t0 + int(round(recs["fr"].encoder_t[k] * 1e9))
-        for name, ve in ves.items():
-            dt = _step(ve, recs, k, st)
-            if k > 100:                  # warm-up: numba compilation, filter start
-                times[name].append(dt * 1e3)
+    times = interleaved_tick_ms(ves, recs, clock=CLOCK[0])
     _CACHE.update({k: np.array(v) for k, v in times.items()})
     return _CACHE
 

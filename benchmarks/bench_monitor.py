@@ -28,7 +28,7 @@ from vertex_suspension.model.dynamics import CornerModel
 from vertex_suspension.model.params import load_config
 from vertex_suspension.sim import injected
 
-from _common import CORNERS as NAMES, impulse_recordings, push_tick  # noqa: E402
+from _common import CORNERS as NAMES, impulse_recordings, interleaved_tick_ms  # noqa: E402
 
 MONITOR_BEFORE = MonitorSettings(nis_only_manoeuvre=(), cusum_streams=())
 MONITOR_AFTER = MonitorSettings()
@@ -36,12 +36,6 @@ MONITOR_CUSUM = MonitorSettings(cusum_streams=("load_cell",))
 
 _CACHE: dict = {}
 
-
-def _step(ve, recs, k, st):
-    a = time.perf_counter()
-    push_tick(ve, recs, k, st)
-    ve.frames(st)
-    return time.perf_counter() - a
 
 
 def _monitor() -> dict:
@@ -52,14 +46,7 @@ def _monitor() -> dict:
     ves = {"before": VehicleEstimator(cfg, VehicleSettings(pipeline=PipelineSettings(monitor=MONITOR_BEFORE))),
            "after": VehicleEstimator(cfg, VehicleSettings(pipeline=PipelineSettings(monitor=MONITOR_AFTER))),
            "cusum": VehicleEstimator(cfg, VehicleSettings(pipeline=PipelineSettings(monitor=MONITOR_CUSUM)))}
-    times: dict[str, list[float]] = {k: [] for k in ves}
-    t0 = 1_700_000_000 * 10**9
-    for k in range(len(recs["fr"].encoder_t)):
-        st = t0 + int(round(recs["fr"].encoder_t[k] * 1e9))
-        for name, ve in ves.items():
-            dt = _step(ve, recs, k, st)
-            if k > 100:
-                times[name].append(dt * 1e3)
+    times = interleaved_tick_ms(ves, recs)
     _CACHE.update({k: np.array(v) for k, v in times.items()})
     return _CACHE
 

@@ -32,6 +32,7 @@ from pathlib import Path
 from vertex_suspension.estimation.member_rate import MemberRateSettings
 from vertex_suspension.model.params import CORNER_NAMES
 from vertex_suspension.sim import injected
+from vertex_suspension.sim.monitor_eval import clean_cases
 from vertex_suspension.sim import robustness as R
 
 BEFORE = R.Honesty()
@@ -95,13 +96,8 @@ def false_alarms(minutes: float, workers: int, corners=CORNER_NAMES, honesty: R.
     if honesty is None:                  # what ships, with the monitor on (its false alarms are the figure)
         from dataclasses import replace as _replace
         honesty = _replace(SHIPPED, monitor=True)
-    cases, total, seed = [], 0.0, first_seed
-    while total < minutes * 60.0:
-        for c in corners:
-            for s in scen:
-                cases.append(R.Case("clean", s, c, seed))
-                total += R.DURATION[s]
-        seed += 1
+    cases = clean_cases(minutes, corners, first_seed, scen)
+    total = sum(R.DURATION[c.scenario] for c in cases)
     res = R.run_matrix(cases, honesty, workers)
     alarms = sum(r.alarms for r in res)
     per = {s: sum(r.alarms for r in res if r.case.scenario == s) for s in scen}
