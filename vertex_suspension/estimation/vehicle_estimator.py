@@ -32,7 +32,7 @@ from . import frames as F
 from .consider import CONSIDER_OUTPUTS, ConsiderSettings, ConsiderTable
 from .corner import offset_quantisation_sigma
 from .margins import MARGINS, MarginSettings, margin_limits
-from .member_rate import RATE_CORRECTED, LiveMemberRate, MemberRateSettings, interp_row
+from .member_rate import RATE_CORRECTED, LiveMemberRate, MemberRateSettings, interp_row, rate_sensitivity
 from .pipeline import CornerPipeline, PipelineSettings
 from .vehicle import VehicleGeometry
 
@@ -43,23 +43,22 @@ from .vehicle import VehicleGeometry
 _TABLES: dict = {}
 
 
-def _table(model: CornerModel, settings: ConsiderSettings) -> ConsiderTable:
-    key = ("consider", model.params, settings)
-    if key not in _TABLES or getattr(model, "extra", None):
-        if getattr(model, "extra", None):
-            return ConsiderTable.build(model, settings)
-        _TABLES[key] = ConsiderTable.build(model, settings)
+def _cached(key: tuple, model: CornerModel, build):
+    """``build()``, kept in :data:`_TABLES` under ``key``; a model with injected elements
+    (``extra``) is not keyed by its parameters alone, so it is built every time."""
+    if getattr(model, "extra", None):
+        return build()
+    if key not in _TABLES:
+        _TABLES[key] = build()
     return _TABLES[key]
+
+
+def _table(model: CornerModel, settings: ConsiderSettings) -> ConsiderTable:
+    return _cached(("consider", model.params, settings), model, lambda: ConsiderTable.build(model, settings))
 
 
 def _sensitivity(model: CornerModel):
-    from .member_rate import rate_sensitivity
-    key = ("rate", model.params)
-    if getattr(model, "extra", None):
-        return rate_sensitivity(model)
-    if key not in _TABLES:
-        _TABLES[key] = rate_sensitivity(model)
-    return _TABLES[key]
+    return _cached(("rate", model.params), model, lambda: rate_sensitivity(model))
 
 
 @dataclass
